@@ -15,7 +15,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from sqlalchemy.orm import sessionmaker
 
 from service import __version__
-from service.api import problems
+from service.api import docs, problems
 from service.api.middleware import Metrics, RequestContextMiddleware
 from service.api.routes import coverage, grasp, matrix, ops, seams, stats, step_images, trials
 from service.api.security import parse_keys
@@ -83,6 +83,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=__version__,
         description="Seam-informed grasp selection for T-shirt unfolding (SFEM + DMIM).",
         lifespan=lifespan,
+        docs_url=None,  # served offline by service.api.docs
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.api_keys = api_keys
@@ -90,6 +92,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.pipeline = None
     app.state.pipeline_error = None
     problems.install(app)
+    docs.install(app)
     for router in ROUTERS:
         app.include_router(router)
     if settings.cors_origins:
