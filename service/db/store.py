@@ -5,6 +5,12 @@ transaction: the trial is marked closed, its contributions (``service.dmim.matri
 are added to the running sums per CSST, and a new matrix version records them. On
 PostgreSQL a transaction-level advisory lock serialises closes across replicas, so the
 versions form one history.
+
+Every function that writes calls ``begin_write`` first. On SQLite that begins the
+session's transaction with ``BEGIN IMMEDIATE`` (``service.db.engine.WRITE_OPTION``): the
+write lock is held from the first read, so a check-then-write (a close retried while the
+first is in flight, a step racing its trial's close) is serialised there as the row locks
+serialise it on PostgreSQL.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ from sqlalchemy import func, select, text
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session, selectinload
 
+from service.db.engine import WRITE_OPTION
 from service.db.models import CellBackground, Garment, MatrixSum, MatrixVersion, Step, Trial
 from service.dmim import matrix as dm
 from service.dmim.types import Csst
@@ -71,11 +78,31 @@ class StepInput:
     extra: dict | None = None
 
 
+# --- transactions --------------------------------------------------------------------------
+
+
+def begin_write(session: Session) -> None:
+    """Make the session's transaction a write transaction before it reads anything.
+
+    On SQLite a session that has not yet touched the database begins with ``BEGIN
+    IMMEDIATE``; one already inside a transaction (the caller read first) keeps it, and
+    SQLite takes the write lock at its first write. PostgreSQL needs nothing here: the
+    writers lock the rows they check (``with_for_update``, the advisory lock).
+    """
+    if session.get_bind().dialect.name != "sqlite":
+        return
+    transaction = session.get_transaction()
+    if transaction is not None and transaction.connections:
+        return
+    session.connection(execution_options={WRITE_OPTION: True})
+
+
 # --- trials ----------------------------------------------------------------------------
 
 
 def create_trial(session: Session, body: TrialInput) -> tuple[Trial, bool]:
     """Create a trial; with a client-chosen id the same body again returns it (created=False)."""
+    begin_write(session)
     if body.garment_id is not None and session.get(Garment, body.garment_id) is None:
         raise NotFound(f"unknown garment {body.garment_id!r}")
     if body.id is not None:
@@ -155,6 +182,7 @@ def _input_key(body: StepInput) -> tuple:
 
 def add_step(session: Session, trial_id: str, body: StepInput) -> tuple[Step, bool]:
     """Record a step; the same index and body again is a no-op (created=False), a different body 409."""
+    begin_write(session)
     trial = get_trial(session, trial_id, for_update=True)
     if not 1 <= body.index <= trial.max_steps:
         raise Unprocessable(
@@ -246,6 +274,7 @@ def close_trial(session: Session, trial_id: str, flattened_early: bool) -> tuple
     Closing again with the same ``flattened_early`` returns the trial as it is (a retried
     request loses nothing and adds nothing); with a different one it is a conflict.
     """
+    begin_write(session)
     _lock_matrix(session)
     trial = get_trial(session, trial_id, for_update=True)
     if trial.status == "closed":
@@ -367,6 +396,7 @@ def recomputed_entries(
 
 def rebuild_sums(session: Session) -> int:
     """Replace the running sums by a full recomputation; returns the number of rows written."""
+    begin_write(session)
     _lock_matrix(session)
     session.query(MatrixSum).delete()
     sums = dm.MatrixSums()
@@ -459,6 +489,7 @@ def create_garment(
     goal_mask_path: str,
     garment_id: str | None = None,
 ) -> Garment:
+    begin_write(session)
     garment = Garment(
         id=garment_id or uuid.uuid4().hex,
         name=name,
@@ -486,9 +517,16 @@ def list_garments(session: Session) -> list[Garment]:
     return list(session.scalars(select(Garment).order_by(Garment.created_at, Garment.id)))
 
 
+def garments_named(session: Session, name: str) -> list[Garment]:
+    """The garments registered under ``name``, oldest first."""
+    query = select(Garment).where(Garment.name == name).order_by(Garment.created_at, Garment.id)
+    return list(session.scalars(query))
+
+
 def set_background(
     session: Session, *, cell: str, image_path: str, width: int, height: int
 ) -> CellBackground:
+    begin_write(session)
     background = session.get(CellBackground, cell)
     if background is None:
         background = CellBackground(cell=cell, image_path=image_path, width=width, height=height)

@@ -10,7 +10,7 @@ Everything is checked before anything is written, so a refused request stores no
 
 from __future__ import annotations
 
-import os
+import hashlib
 import re
 import time
 import uuid
@@ -25,10 +25,11 @@ from fastapi.concurrency import run_in_threadpool
 from PIL import Image
 from pydantic import BaseModel
 
-from service.api.deps import ReadRole, SessionDep, WriteRole
+from service.api.deps import ReadRole, SessionDep, WriteRole, in_session, transactional
 from service.api.perception import read_image_form
 from service.api.problems import Problem
 from service.api.schemas import UtcDatetime
+from service.api.storage import write_atomic
 from service.coverage import (
     CoverageInputError,
     SamUnavailableError,
@@ -39,7 +40,7 @@ from service.coverage import (
     ncov,
 )
 from service.db import store
-from service.db.models import Garment
+from service.db.models import CellBackground, Garment
 from service.imageio import encode_png
 from service.settings import Settings
 
@@ -167,10 +168,7 @@ def _read_png(path: Path, what: str, gray: bool = False) -> np.ndarray:
 
 def _write_png(path: Path, array: np.ndarray) -> None:
     """Write through a temporary file and rename, so a reader never sees half a PNG."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    temporary.write_bytes(encode_png(array))
-    os.replace(temporary, path)
+    write_atomic(path, encode_png(array), f"the image {path.name}")
 
 
 def _background(session, settings: Settings, cell: str | None) -> np.ndarray | None:
@@ -191,6 +189,23 @@ def _check_same_size(image: np.ndarray, width: int, height: int, what: str) -> N
             "both must come from the same camera at the same resolution",
             "resolution-mismatch",
         )
+
+
+def _pixel_hash(image: np.ndarray) -> str:
+    return hashlib.sha256(f"{image.shape}|{image.dtype}".encode() + image.tobytes()).hexdigest()
+
+
+def _registered_twin(session, settings: Settings, name: str, image: np.ndarray) -> Garment | None:
+    """The first garment registered under ``name`` with the same image (by pixel hash)."""
+    digest = None
+    for garment in store.garments_named(session, name):
+        if (garment.width, garment.height) != (image.shape[1], image.shape[0]):
+            continue
+        digest = digest or _pixel_hash(image)
+        stored = _read_png(settings.data_dir / garment.flat_image_path, "flat image")
+        if _pixel_hash(stored) == digest:
+            return garment
+    return None
 
 
 def _garment_out(g: Garment) -> GarmentOut:
@@ -214,9 +229,10 @@ def _garment_out(g: Garment) -> GarmentOut:
     response_model=GarmentCreated,
     dependencies=[WriteRole],
 )
-async def create_garment(request: Request, session: SessionDep) -> GarmentCreated:
+async def create_garment(request: Request, response: Response) -> GarmentCreated:
     """Register a garment from its flattened reference image (multipart ``flat_image``,
-    ``name``, ``category``, optional ``cell`` whose background is used)."""
+    ``name``, ``category``, optional ``cell`` whose background is used). Idempotent: the
+    same name with the same image (pixel hash) answers 200 with the first registration's id."""
     settings: Settings = request.app.state.settings
     image, values = await read_image_form(
         request, field="flat_image", extra_fields=("name", "category", "cell")
@@ -224,7 +240,17 @@ async def create_garment(request: Request, session: SessionDep) -> GarmentCreate
     name = _text(values, "name", required=True)
     category = _text(values, "category", required=True)
     cell = _text(values, "cell", required=False)
-    background = _background(session, settings, cell)
+
+    def lookup(session) -> tuple[Garment | None, np.ndarray | None]:
+        twin = _registered_twin(session, settings, name, image)
+        return twin, None if twin is not None else _background(session, settings, cell)
+
+    twin, background = await in_session(request, lookup)
+    if twin is not None:
+        response.status_code = status.HTTP_200_OK
+        return GarmentCreated(
+            id=twin.id, cov_max_px=twin.cov_max_px, width=twin.width, height=twin.height
+        )
     if background is not None:
         _check_same_size(
             image, background.shape[1], background.shape[0], f"cell {cell}'s background"
@@ -242,22 +268,29 @@ async def create_garment(request: Request, session: SessionDep) -> GarmentCreate
     garment_id = uuid.uuid4().hex
     folder = Path("garments") / garment_id
     flat_path, goal_path = folder / "flat.png", folder / "goal.png"
-    _write_png(settings.data_dir / flat_path, image)
-    _write_png(settings.data_dir / goal_path, goal.astype(np.uint8) * 255)
+
+    def write_files() -> None:
+        _write_png(settings.data_dir / flat_path, image)
+        _write_png(settings.data_dir / goal_path, goal.astype(np.uint8) * 255)
+
     height, width = image.shape[:2]
     try:
-        store.create_garment(
-            session,
-            garment_id=garment_id,
-            name=name,
-            category=category,
-            cov_max_px=cov_max,
-            width=width,
-            height=height,
-            flat_image_path=flat_path.as_posix(),
-            goal_mask_path=goal_path.as_posix(),
+        await run_in_threadpool(write_files)
+        await in_session(
+            request,
+            lambda session: store.create_garment(
+                session,
+                garment_id=garment_id,
+                name=name,
+                category=category,
+                cov_max_px=cov_max,
+                width=width,
+                height=height,
+                flat_image_path=flat_path.as_posix(),
+                goal_mask_path=goal_path.as_posix(),
+            ),
         )
-    except Exception:
+    except BaseException:
         for path in (flat_path, goal_path):
             (settings.data_dir / path).unlink(missing_ok=True)
         raise
@@ -265,6 +298,7 @@ async def create_garment(request: Request, session: SessionDep) -> GarmentCreate
 
 
 @router.get("/v1/garments", response_model=list[GarmentOut], dependencies=[ReadRole])
+@transactional
 def list_garments(session: SessionDep) -> list[GarmentOut]:
     return [_garment_out(g) for g in store.list_garments(session)]
 
@@ -275,18 +309,16 @@ def list_garments(session: SessionDep) -> list[GarmentOut]:
     response_model=BackgroundOut,
     dependencies=[WriteRole],
 )
-async def set_background(
-    cell: str, request: Request, session: SessionDep, response: Response
-) -> BackgroundOut:
+async def set_background(cell: str, request: Request, response: Response) -> BackgroundOut:
     """Store the empty table of ``cell`` (multipart ``image``); it replaces an earlier one."""
     settings: Settings = request.app.state.settings
     _check_cell(cell)
     image, _ = await read_image_form(request)
-    existed = store.get_background(session, cell) is not None
     # A new file per upload: the row keeps pointing at a whole image until the new one is in.
     path = Path("backgrounds") / f"{cell}-{uuid.uuid4().hex[:12]}.png"
-    _write_png(settings.data_dir / path, image)
-    try:
+
+    def save(session) -> tuple[CellBackground, bool]:
+        existed = store.get_background(session, cell) is not None
         row = store.set_background(
             session,
             cell=cell,
@@ -294,7 +326,12 @@ async def set_background(
             width=image.shape[1],
             height=image.shape[0],
         )
-    except Exception:
+        return row, existed
+
+    try:
+        await run_in_threadpool(_write_png, settings.data_dir / path, image)
+        row, existed = await in_session(request, save)
+    except BaseException:
         (settings.data_dir / path).unlink(missing_ok=True)
         raise
     if existed:
@@ -303,11 +340,7 @@ async def set_background(
 
 
 @router.post("/v1/coverage", dependencies=[WriteRole])
-async def coverage(
-    request: Request,
-    session: SessionDep,
-    format: str = Query("json", pattern="^(json|png)$"),
-):
+async def coverage(request: Request, format: str = Query("json", pattern="^(json|png)$")):
     """coverage_px, ncov (eq. 7) and IoU with the garment's goal mask of an image
     (multipart ``image``, optional ``garment_id`` and ``cell``); ``?format=png`` returns
     the garment mask (0 background, 255 garment)."""
@@ -317,10 +350,16 @@ async def coverage(
     decoded = time.perf_counter()
     garment_id = _text(values, "garment_id", required=False)
     cell = _text(values, "cell", required=False)
-    garment = store.get_garment(session, garment_id) if garment_id else None
-    if garment is not None:
-        _check_same_size(image, garment.width, garment.height, f"garment {garment_id}'s reference")
-    background = _background(session, settings, cell)
+
+    def lookup(session) -> tuple[Garment | None, np.ndarray | None]:
+        garment = store.get_garment(session, garment_id) if garment_id else None
+        if garment is not None:
+            _check_same_size(
+                image, garment.width, garment.height, f"garment {garment_id}'s reference"
+            )
+        return garment, _background(session, settings, cell)
+
+    garment, background = await in_session(request, lookup)
     if background is not None:
         _check_same_size(
             image, background.shape[1], background.shape[0], f"cell {cell}'s background"
@@ -328,15 +367,18 @@ async def coverage(
     mask = await _segment(request, image, background)
     segmented = time.perf_counter()
     if format == "png":
-        return Response(encode_png(mask.astype(np.uint8) * 255), media_type="image/png")
-    cov = coverage_px(mask)
-    ncov_value = iou_value = iou_norm = None
-    if garment is not None:
+        png = await run_in_threadpool(encode_png, mask.astype(np.uint8) * 255)
+        return Response(png, media_type="image/png")
+
+    def metrics() -> tuple:
+        cov = coverage_px(mask)
+        if garment is None:
+            return cov, None, None, None
         goal = _read_png(settings.data_dir / garment.goal_mask_path, "goal mask", gray=True) > 127
         _check_same_size(image, goal.shape[1], goal.shape[0], "stored goal mask")
-        ncov_value = ncov(cov, garment.cov_max_px)
-        iou_value = iou(mask, goal)
-        iou_norm = iou_normalized(mask, goal)
+        return cov, ncov(cov, garment.cov_max_px), iou(mask, goal), iou_normalized(mask, goal)
+
+    cov, ncov_value, iou_value, iou_norm = await run_in_threadpool(metrics)
     finished = time.perf_counter()
     return CoverageOut(
         coverage_px=cov,
