@@ -35,6 +35,7 @@ def _dataset(args: argparse.Namespace) -> int:
         workers=args.workers,
         imgsz=args.imgsz,
         edge_length_m=args.edge_length,
+        renders_per_state=args.renders_per_state,
     )
     manifest = write_dataset(args.out, config, WorldSource())
     print(f"{manifest.images} images in {args.out}")
@@ -85,6 +86,13 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--imgsz", type=int, default=640, help="square image side, e.g. 640 or 1280")
     d.add_argument(
         "--edge-length", type=float, default=0.04, help="mesh edge length of the physics (m)"
+    )
+    d.add_argument(
+        "--renders-per-state",
+        type=int,
+        default=1,
+        help="images of each physics state, each further one with a new look and camera "
+        "(default: 1)",
     )
     d.add_argument("--name", default=None, help="dataset name (default: the folder's)")
     d.set_defaults(handler=_dataset)

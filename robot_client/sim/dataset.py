@@ -118,6 +118,13 @@ class WriterConfig(BaseModel):
     workers: int = Field(2, ge=1)
     imgsz: int = Field(640, ge=64, le=4096)
     edge_length_m: float = Field(0.04, gt=0.005, description="Mesh resolution of the physics")
+    renders_per_state: int = Field(
+        1,
+        ge=1,
+        le=8,
+        description="Images of each physics state: the first with the episode's look and "
+        "camera, each further one with a new look (fabric, print, table, light) and camera",
+    )
 
     # A resumed run must make the same items; only the count and the workers may change.
     RESUMABLE_CHANGES: ClassVar[frozenset[str]] = frozenset({"n_images", "workers"})
@@ -243,8 +250,12 @@ def label_file(name: str, labels: SceneLabels, imgsz: int, meta: SimMeta) -> Lab
     )
 
 
-def item_names(episode: int, source: SceneSource) -> list[str]:
-    return [f"g{episode:05d}-{k}" for k in range(source.states_per_garment)]
+def item_names(episode: int, source: SceneSource, renders: int = 1) -> list[str]:
+    if renders == 1:
+        return [f"g{episode:05d}-{k}" for k in range(source.states_per_garment)]
+    return [
+        f"g{episode:05d}-{k}-{r}" for k in range(source.states_per_garment) for r in range(renders)
+    ]
 
 
 def _episode_seed(seed: int, episode: int) -> int:
@@ -280,11 +291,27 @@ def write_episode(
     )
     jitter = CameraJitter()
     written = 0
-    for name, (state, positions, true_m2) in zip(
-        item_names(episode, source)[:count], source.states(mesh, rng), strict=False
+    names = iter(item_names(episode, source, config.renders_per_state)[:count])
+
+    def shots():
+        for state, positions, true_m2 in source.states(mesh, rng):
+            for r in range(config.renders_per_state):
+                if r == 0:
+                    yield state, positions, true_m2, look, camera
+                else:
+                    yield (
+                        state,
+                        positions,
+                        true_m2,
+                        sample_appearance(mesh, rng, tuple(centre)),
+                        episode_camera(centre, rng),
+                    )
+
+    for name, (state, positions, true_m2, shot_look, shot_camera) in zip(
+        names, shots(), strict=False
     ):
-        shot = camera.jittered(rng, jitter)
-        render = render_scene(mesh, positions, shot, look, config.imgsz)
+        shot = shot_camera.jittered(rng, jitter)
+        render = render_scene(mesh, positions, shot, shot_look, config.imgsz)
         labels = scene_labels(mesh, positions, render)
         goal_px = int((rasterize(shot, rest, mesh.faces, config.imgsz)[0] >= 0).sum())
         meta = SimMeta(
@@ -301,7 +328,7 @@ def write_episode(
                 cov_max_px=goal_px,
             ),
             camera=_camera_dict(shot),
-            look={"print": look.print_kind, "table": look.table.kind},
+            look={"print": shot_look.print_kind, "table": shot_look.table.kind},
         )
         _atomic_write(out / "images" / f"{name}.png", _png_bytes(render.image))
         _atomic_write(out / "masks" / f"{name}.png", _png_bytes(labels.mask.astype(np.uint8) * 255))
@@ -314,7 +341,7 @@ def write_episode(
 
 def _plan(config: WriterConfig, source: SceneSource) -> list[tuple[int, int]]:
     """(episode, images) covering ``n_images``; the last episode may be short."""
-    per = source.states_per_garment
+    per = source.states_per_garment * config.renders_per_state
     n_episodes = -(-config.n_images // per)
     return [(e, min(per, config.n_images - e * per)) for e in range(n_episodes)]
 
@@ -328,8 +355,8 @@ def _item_complete(out: Path, name: str) -> bool:
     return (out / doc.image).exists()
 
 
-def _complete(out: Path, episode: int, count: int, source: SceneSource) -> bool:
-    return all(_item_complete(out, n) for n in item_names(episode, source)[:count])
+def _complete(out: Path, episode: int, count: int, source: SceneSource, renders: int = 1) -> bool:
+    return all(_item_complete(out, n) for n in item_names(episode, source, renders)[:count])
 
 
 def _check_resume(out: Path, config: WriterConfig) -> None:
@@ -365,7 +392,7 @@ def write_dataset(out: Path, config: WriterConfig, source: SceneSource) -> Datas
         (out / sub).mkdir(parents=True, exist_ok=True)
     _atomic_write(out / "sis-sim.json", config.model_dump_json(indent=1).encode())
     plan = _plan(config, source)
-    todo = [(e, c) for e, c in plan if not _complete(out, e, c, source)]
+    todo = [(e, c) for e, c in plan if not _complete(out, e, c, source, config.renders_per_state)]
     done = config.n_images - sum(c for _, c in todo)
     jobs = [(out, e, c, config, source) for e, c in todo]
     with tqdm(total=config.n_images, initial=done, desc="sis-sim dataset", unit="img") as bar:

@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "service.cli.db",  # db upgrade|downgrade|current
     "service.cli.dataset",  # dataset validate|export-yolo|import-cvat|import-labelme
     "service.cli.train",  # train sle|scd1|scd2, evaluate-detector
+    "service.cli.perception",  # train-sfem, export, evaluate-sfem
 )
 
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import cv2
 import numpy as np
@@ -311,15 +311,22 @@ class SeamResult:
 class SeamPipeline:
     """SLE → seam-map → SCD2, SCD1 on the image, merged (paper, Fig. 2)."""
 
+    # The tasks each role accepts: a box detector's, or a dense model's (``dense.py``).
+    ROLES: ClassVar[dict[str, tuple[str, ...]]] = {
+        "sle": ("sle", "sle+scd1"),
+        "scd1": ("scd1", "scd2", "sle+scd1"),
+        "scd2": ("scd1", "scd2"),
+    }
+
     def __init__(
         self,
-        sle: Detector | None = None,
-        scd1: Detector | None = None,
-        scd2: Detector | None = None,
+        sle: Any = None,
+        scd1: Any = None,
+        scd2: Any = None,
         crossings_per_type: int = 2,
     ):
-        for name, det, want in (("sle", sle, "sle"), ("scd1", scd1, "scd"), ("scd2", scd2, "scd")):
-            if det is not None and not det.task.startswith(want):
+        for name, det in (("sle", sle), ("scd1", scd1), ("scd2", scd2)):
+            if det is not None and det.task not in self.ROLES[name]:
                 raise ModelLoadError(f"{name} model {det.folder} is a {det.task} model")
         self.models = {"sle": sle, "scd1": scd1, "scd2": scd2}
         self.crossings_per_type = crossings_per_type
@@ -327,13 +334,20 @@ class SeamPipeline:
     @classmethod
     def from_settings(cls, settings: Settings) -> SeamPipeline:
         """Load ``settings.sle_model``, ``scd1_model``, ``scd2_model`` (those that are set)."""
-        models: dict[str, Detector | None] = {}
+        from service.sfem.dense_infer import load_detector
+
+        models: dict[str, Any] = {}
+        loaded: dict[Path, Any] = {}  # one session for SLE and SCD1 sharing a dense folder
         for name in ("sle", "scd1", "scd2"):
             path = settings.model_path(getattr(settings, f"{name}_model"))
             try:
-                models[name] = (
-                    None if path is None else Detector(path, threads=settings.onnx_threads)
-                )
+                if path is None:
+                    models[name] = None
+                    continue
+                key = path.resolve()
+                if key not in loaded:
+                    loaded[key] = load_detector(path, threads=settings.onnx_threads)
+                models[name] = loaded[key]
             except ModelLoadError as exc:
                 raise ModelLoadError(f"settings.{name}_model: {exc}") from exc
         return cls(**models, crossings_per_type=settings.crossings_per_type)
@@ -368,11 +382,20 @@ class SeamPipeline:
             timing[name] = (time.perf_counter() - start) * 1000
             return out
 
-        found = detections_to_segments(timed("sle", self.models["sle"].detect, image_rgb))
+        sle, scd1_model = self.models["sle"], self.models["scd1"]
+        shared = None
+        if hasattr(sle, "analyse"):
+            # A dense SLE: one pass gives the seams and, when SCD1 shares it, its crossings.
+            out = timed("sle", sle.analyse, image_rgb)
+            found = out.segments
+            if scd1_model is sle:
+                shared = out.crossings
+        else:
+            found = detections_to_segments(timed("sle", sle.detect, image_rgb))
         seam_map = timed("seam_map", draw_seam_map, image_rgb, [s for s, _, _ in found])
         groups = []
         if not crossings_only:
-            scd1 = timed("scd1", self.models["scd1"].detect, image_rgb)
+            scd1 = shared if shared is not None else timed("scd1", scd1_model.detect, image_rgb)
             groups.append(detections_to_crossings(scd1))
         scd2 = timed("scd2", self.models["scd2"].detect, seam_map)
         groups.append(detections_to_crossings(scd2))

@@ -1,0 +1,211 @@
+"""``sis train-sfem``, ``sis export`` and ``sis evaluate-sfem``: the shipped detectors' commands.
+
+- ``sis train-sfem sle+scd1|scd2`` trains a dense SFEM model (``service/sfem/dense.py``):
+  the shared SLE + SCD1 network on images, or SCD2 on seam-maps. Every epoch leaves a
+  servable folder (best so far) and ``last.pt`` for ``--resume``; Ctrl-C keeps both.
+- ``sis export OUT`` rewrites the served files of a training folder from its ``last.pt``
+  (the newest weights) or keeps the best (``--best``), checking ONNX against torch.
+- ``sis evaluate-sfem`` runs the pipeline as served over a dataset and prints the paper's
+  metrics beside the outline baseline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    fmt = argparse.ArgumentDefaultsHelpFormatter
+    t = subparsers.add_parser(
+        "train-sfem",
+        help="train a dense SFEM model: the shared SLE+SCD1 network, or SCD2",
+        formatter_class=fmt,
+    )
+    t.add_argument("task", choices=("sle+scd1", "scd2"), help="which network")
+    t.add_argument("--data", type=Path, nargs="+", required=True, help="DATASET.md folder(s)")
+    t.add_argument("--out", type=Path, required=True, help="model folder to write")
+    t.add_argument(
+        "--imgsz", type=int, default=None, help="served input size (default 640; SCD2 320)"
+    )
+    t.add_argument(
+        "--crop", type=int, default=None, help="training window (default 384; SCD2 = imgsz)"
+    )
+    t.add_argument("--epochs", type=int, default=30, help="epochs of the learning-rate schedule")
+    t.add_argument("--batch", type=int, default=8, help="images per step")
+    t.add_argument("--lr", type=float, default=2e-3, help="peak learning rate (AdamW)")
+    t.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    t.add_argument("--base-channels", type=int, default=16, help="network width at stride 2")
+    t.add_argument("--max-minutes", type=float, default=None, help="stop after this training time")
+    t.add_argument("--seed", type=int, default=0, help="random seed")
+    t.add_argument("--val-fraction", type=float, default=0.1, help="share of garments held out")
+    t.add_argument(
+        "--seam-maps",
+        type=Path,
+        default=None,
+        help="SCD2: folder of SLE seam-maps (default: drawn from the labels)",
+    )
+    t.add_argument(
+        "--data-command", default="", help="the command that made the data (for the card)"
+    )
+    t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    t.set_defaults(handler=run_train)
+
+    e = subparsers.add_parser(
+        "export",
+        help="write a training folder's served files from its weights",
+        formatter_class=fmt,
+    )
+    e.add_argument("folder", type=Path, help="a train-sfem output folder (holds last.pt)")
+    e.add_argument(
+        "--out", type=Path, default=None, help="served folder to write (default: FOLDER)"
+    )
+    e.set_defaults(handler=run_export)
+
+    v = subparsers.add_parser(
+        "evaluate-sfem",
+        help="the served SFEM on a dataset: seam-line IoU, crossings P/R, mAP@0.5, outline baseline",
+        formatter_class=fmt,
+    )
+    v.add_argument("--data", type=Path, required=True, help="DATASET.md folder")
+    v.add_argument(
+        "--sle", type=Path, default=None, help="SLE model folder (default: the shipped one)"
+    )
+    v.add_argument("--scd1", type=Path, default=None, help="SCD1 model folder (default: the SLE's)")
+    v.add_argument(
+        "--scd2", type=Path, default=None, help="SCD2 model folder (default: the shipped one)"
+    )
+    v.add_argument("--limit", type=int, default=None, help="first N images only")
+    v.add_argument("--out", type=Path, default=None, help="write the report here (JSON)")
+    v.set_defaults(handler=run_evaluate)
+
+
+def fail(message: str) -> int:
+    print(f"error: {message}", file=sys.stderr)
+    return 2
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from service.sfem.dense_train import DenseTrainConfig, train_dense
+
+    scd2 = args.task == "scd2"
+    imgsz = args.imgsz or (320 if scd2 else 640)
+    try:
+        config = DenseTrainConfig(
+            task=args.task,
+            data=[str(d) for d in args.data],
+            out=str(args.out),
+            imgsz=imgsz,
+            crop=args.crop or (imgsz if scd2 else 384),
+            batch=args.batch,
+            epochs=args.epochs,
+            lr=args.lr,
+            threads=args.threads,
+            base_channels=args.base_channels,
+            max_minutes=args.max_minutes,
+            seed=args.seed,
+            val_fraction=args.val_fraction,
+            seam_map_dir=str(args.seam_maps) if args.seam_maps else None,
+            data_command=args.data_command,
+            train_command="sis " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+        )
+    except ValidationError as exc:
+        return fail(f"invalid option: {exc.errors()[0]['loc'][0]}: {exc.errors()[0]['msg']}")
+    try:
+        card = train_dense(config, resume=args.resume)
+    except KeyboardInterrupt:
+        print(f"stopped; resume with the same command and --resume ({args.out}/last.pt)")
+        return 130
+    except (ValueError, FileNotFoundError, RuntimeError) as exc:
+        return fail(str(exc))
+    val = card.metrics.get("validation", {})
+    print(
+        f"{card.task}: best epoch {card.best_epoch} of {card.metrics.get('epochs_run')}, "
+        f"validation score {card.best_val_score:.3f} (line IoU {val.get('seam_line_iou')}, "
+        f"crossings P {val.get('crossing_precision')} R {val.get('crossing_recall')}); "
+        f"ONNX checked (max |Δ| {card.onnx_max_abs_diff:.2g}); served folder {args.out}"
+    )
+    return 0
+
+
+def run_export(args: argparse.Namespace) -> int:
+    import torch
+
+    from service.sfem.dense import DENSE_CHECKPOINT_VERSION, DenseModelCard, DenseSeamNet
+    from service.sfem.dense_train import DenseTrainConfig, export_folder
+
+    last = args.folder / "last.pt"
+    if not last.is_file():
+        return fail(f"{last} not found: export needs a train-sfem folder")
+    try:
+        state = torch.load(last, map_location="cpu", weights_only=False)
+        if state.get("version") != DENSE_CHECKPOINT_VERSION:
+            return fail(f"{last} is not a version {DENSE_CHECKPOINT_VERSION} dense checkpoint")
+        config = DenseTrainConfig.model_validate(state["config"])
+    except Exception as exc:  # a truncated or foreign file
+        return fail(f"cannot read {last}: {exc}")
+    model = DenseSeamNet(config.dense_config)
+    model.load_state_dict(state["model"])
+    try:
+        card = DenseModelCard.load(args.folder)
+    except (FileNotFoundError, ValueError):
+        return fail(f"{args.folder}/card.json is missing: train at least one epoch first")
+    card.epochs = state["epoch"] + 1
+    card.metrics["exported_from"] = f"last.pt after epoch {state['epoch'] + 1}"
+    out = args.out or args.folder
+    export_folder(model, out, card)
+    print(
+        f"exported epoch {state['epoch'] + 1} to {out} (ONNX max |Δ| {card.onnx_max_abs_diff:.2g})"
+    )
+    return 0
+
+
+def show(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.3f}"
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
+    from service.settings import Settings
+    from service.sfem.dense_eval import evaluate_pipeline
+    from service.sfem.dense_infer import load_detector
+    from service.sfem.inference import ModelLoadError, SeamPipeline
+
+    settings = Settings()
+    try:
+        sle_path = args.sle or settings.model_path(settings.sle_model)
+        scd2_path = args.scd2 or settings.model_path(settings.scd2_model)
+        if sle_path is None or scd2_path is None:
+            return fail("no SLE or SCD2 model: give --sle and --scd2")
+        sle = load_detector(sle_path)
+        scd1 = load_detector(args.scd1) if args.scd1 else sle
+        pipeline = SeamPipeline(sle=sle, scd1=scd1, scd2=load_detector(scd2_path))
+        report = evaluate_pipeline(pipeline, args.data, limit=args.limit)
+    except (ValueError, FileNotFoundError, ModelLoadError) as exc:
+        return fail(str(exc))
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(report.model_dump_json(indent=2) + "\n")
+    print(f"{report.images} images of {report.dataset} ({', '.join(report.categories)})")
+    print(
+        f"seam-line IoU ({report.line_thickness_px:g} px lines): {show(report.seam_line_iou)}"
+        f"   outline baseline: {show(report.outline_baseline_iou)}   (paper, real: 0.734)"
+    )
+    print(
+        f"crossings, SCD1+SCD2 merged: precision {show(report.crossing_precision)}, "
+        f"recall {show(report.crossing_recall)}   (paper: 0.915 / 0.878); "
+        f"SCD1 alone {show(report.scd1_precision)} / {show(report.scd1_recall)}"
+    )
+    for c in report.crossing_by_type:
+        print(f"  {c.type:11s} gt {c.ground_truth:4d}  P {show(c.precision)}  R {show(c.recall)}")
+    print(f"mAP@0.5 (16 oriented classes): {show(report.map50)}")
+    for c in report.per_class:
+        if c.ground_truth or c.predictions:
+            print(
+                f"  {c.name:24s} AP@0.5 {show(c.ap50)}  gt {c.ground_truth}  pred {c.predictions}"
+            )
+    print(f"{report.seconds_per_image * 1000:.0f} ms per image")
+    return 0

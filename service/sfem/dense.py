@@ -1,0 +1,209 @@
+"""The dense SFEM formulation: per-pixel seam-type and crossing maps from one encoder–decoder.
+
+The paper's SLE detects seam segments as boxes of 16 oriented classes (Algorithm 1). On
+this project's CPU budget a box detector learns those thin, long objects slowly (see
+``docs/perception.md``), so the shipped detectors predict dense maps instead and turn them
+into the same outputs:
+
+- **SLE head**: one probability map per seam type (``SEAM_TYPES``), trained on the
+  ground-truth segments drawn as lines. Segments come back by thinning each type's mask
+  (``skimage.morphology.skeletonize``), tracing the skeleton into polylines and
+  simplifying them into straight pieces (``geometry.simplify_polyline``); Algorithm 1 then
+  classes each piece into the 16 oriented categories, so the API's segments and boxes are
+  exactly those of the paper's formulation.
+- **SCD1 head**: one CenterNet heatmap per crossing type (``CROSSING_TYPES``) on the image.
+- **SCD2**: the same network with only a crossing head, looking at the seam-map (the image
+  with the SLE's segments drawn on it, ``seam_map.draw_seam_map``) at a smaller input size.
+
+SLE and SCD1 share the encoder–decoder (one forward pass); their heads stay separate
+modules and separate outputs (``seams``, ``crossings``) of the ONNX graph, so the paper's
+three detectors keep their roles in the code, the cards and the API.
+"""
+
+from __future__ import annotations
+
+import math
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from pydantic import BaseModel, Field, model_validator
+from torch import nn
+
+from service.sfem.network import SPPF, C2f, Conv, focal_loss
+from service.sfem.vocabulary import CROSSING_TYPES, SEAM_TYPES
+
+DENSE_CHECKPOINT_VERSION = 1
+HEATMAP_PRIOR = 0.05
+
+
+class DenseConfig(BaseModel):
+    """Width and heads of a dense SFEM network; saved in every dense model card."""
+
+    in_channels: int = Field(3, ge=1)
+    base_channels: int = Field(16, ge=4, description="Channels at stride 2")
+    seam_types: int = Field(len(SEAM_TYPES), ge=0, description="SLE head maps (0: no SLE head)")
+    crossing_types: int = Field(len(CROSSING_TYPES), ge=0, description="SCD head maps")
+    stride: Literal[2, 4] = Field(4, description="Output stride of the maps")
+    head_channels: int = Field(32, ge=4)
+
+    @property
+    def widths(self) -> tuple[int, int, int, int, int]:
+        """Channels at strides 2, 4, 8, 16, 32."""
+        c = self.base_channels
+        return (c, 2 * c, 4 * c, 6 * c, 8 * c)
+
+    @model_validator(mode="after")
+    def _some_head(self) -> DenseConfig:
+        if self.seam_types == 0 and self.crossing_types == 0:
+            raise ValueError("a dense network needs a seam head, a crossing head or both")
+        return self
+
+
+class DenseSeamNet(nn.Module):
+    """Encoder (C2f stages to stride 32, SPPF) and a U-Net decoder to ``config.stride``.
+
+    ``forward`` returns ``(seams, crossings)`` logits, each (N, C, S/stride, S/stride); a
+    head the config leaves out returns a (N, 0, ...) tensor so the outputs keep their places.
+    """
+
+    def __init__(self, config: DenseConfig):
+        super().__init__()
+        self.config = config
+        c2, c4, c8, c16, c32 = config.widths
+        self.stem = Conv(config.in_channels, c2, 3, 2)
+        self.down4 = nn.Sequential(Conv(c2, c4, 3, 2), C2f(c4, c4))
+        self.down8 = nn.Sequential(Conv(c4, c8, 3, 2), C2f(c8, c8))
+        self.down16 = nn.Sequential(Conv(c8, c16, 3, 2), C2f(c16, c16))
+        self.down32 = nn.Sequential(Conv(c16, c32, 3, 2), C2f(c32, c32), SPPF(c32, c32))
+        self.up16 = C2f(c32 + c16, c16)
+        self.up8 = C2f(c16 + c8, c8)
+        self.up4 = C2f(c8 + c4, c4)
+        self.up2 = C2f(c4 + c2, c2) if config.stride == 2 else None
+        out = c2 if config.stride == 2 else c4
+        hidden = config.head_channels
+        # The paper's detectors as heads on one trunk: SLE (seam types), SCD (crossings).
+        self.sle_head = self._head(out, hidden, config.seam_types) if config.seam_types else None
+        self.scd_head = (
+            self._head(out, hidden, config.crossing_types) if config.crossing_types else None
+        )
+
+    @staticmethod
+    def _head(c_in: int, hidden: int, c_out: int) -> nn.Sequential:
+        head = nn.Sequential(Conv(c_in, hidden, 3), nn.Conv2d(hidden, c_out, 1))
+        nn.init.constant_(head[-1].bias, -math.log((1 - HEATMAP_PRIOR) / HEATMAP_PRIOR))
+        return head
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x2 = self.stem(x)
+        x4 = self.down4(x2)
+        x8 = self.down8(x4)
+        x16 = self.down16(x8)
+        x32 = self.down32(x16)
+        y = self.up16(torch.cat([F.interpolate(x32, scale_factor=2.0, mode="nearest"), x16], 1))
+        y = self.up8(torch.cat([F.interpolate(y, scale_factor=2.0, mode="nearest"), x8], 1))
+        y = self.up4(torch.cat([F.interpolate(y, scale_factor=2.0, mode="nearest"), x4], 1))
+        if self.up2 is not None:
+            y = self.up2(torch.cat([F.interpolate(y, scale_factor=2.0, mode="nearest"), x2], 1))
+        empty = y[:, :0]
+        seams = self.sle_head(y) if self.sle_head is not None else empty
+        crossings = self.scd_head(y) if self.scd_head is not None else empty
+        return seams, crossings
+
+
+DenseTask = Literal["sle+scd1", "scd2"]
+
+
+class DenseModelCard(BaseModel):
+    """``card.json`` of a dense model folder: what it predicts, how to feed it, what it measured."""
+
+    format: Literal["sis-dense-detector"] = "sis-dense-detector"
+    version: Literal[1] = 1
+    task: DenseTask
+    seam_types: list[str]
+    crossing_types: list[str]
+    config: DenseConfig
+    imgsz: int = Field(gt=0, description="Square letterboxed input size in pixels")
+    lambda_thres: float = Field(description="Algorithm 1's threshold in input pixels")
+    input: str = "RGB, float32 in [0, 1], NCHW, letterboxed with grey (114) padding"
+    onnx_file: str = "model.onnx"
+    checkpoint_file: str = "checkpoint.pt"
+    seam_threshold: float = Field(0.5, gt=0, lt=1, description="Seam probability of a seam pixel")
+    crossing_threshold: float = Field(0.3, gt=0, lt=1, description="Minimum crossing confidence")
+    min_segment_px: float = Field(8.0, ge=0, description="Shortest segment kept, input pixels")
+    max_deviation_px: float = Field(4.0, gt=0, description="Simplification tolerance, input px")
+    crossing_box_px: float = Field(24.0, gt=0, description="Side of a crossing's box, input px")
+    seam_map_source: str | None = Field(None, description="SCD2: 'ground_truth' or an SLE folder")
+    dataset: str = ""
+    data_command: str = ""
+    train_command: str = ""
+    seed: int = 0
+    train_images: int = 0
+    val_images: int = 0
+    epochs: int = 0
+    best_epoch: int | None = None
+    train_seconds: float = 0.0
+    threads: int = 0
+    best_val_score: float | None = None
+    onnx_max_abs_diff: float | None = None
+    files_sha256: dict[str, str] = Field(default_factory=dict)
+    metrics: dict = Field(default_factory=dict, description="Evaluations, by dataset name")
+    created_at: datetime = Field(default_factory=lambda: datetime.now(UTC))
+
+    def save(self, folder: Path) -> Path:
+        from service.sfem.dataset import atomic_write_text
+
+        path = Path(folder) / "card.json"
+        atomic_write_text(path, self.model_dump_json(indent=2) + "\n")
+        return path
+
+    @classmethod
+    def load(cls, folder: Path) -> DenseModelCard:
+        path = Path(folder) / "card.json"
+        return cls.model_validate_json(path.read_bytes())
+
+
+def is_dense_folder(folder: Path) -> bool:
+    """Whether ``folder/card.json`` is a dense model's card (not a box detector's)."""
+    import json
+
+    try:
+        return json.loads((Path(folder) / "card.json").read_bytes()).get("format") == (
+            "sis-dense-detector"
+        )
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+# --- losses ----------------------------------------------------------------------------------
+
+
+def seam_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Per-pixel BCE (positives weighted, seams are thin) plus a soft Dice per map."""
+    bce = F.binary_cross_entropy_with_logits(
+        logits, target, pos_weight=torch.tensor(4.0, device=logits.device)
+    )
+    p = torch.sigmoid(logits)
+    inter = (p * target).sum(dim=(2, 3))
+    denom = p.sum(dim=(2, 3)) + target.sum(dim=(2, 3))
+    dice = 1 - (2 * inter + 1) / (denom + 1)
+    return bce + dice.mean()
+
+
+def dense_loss(
+    model_out: tuple[torch.Tensor, torch.Tensor], targets: dict[str, torch.Tensor]
+) -> tuple[torch.Tensor, dict[str, float]]:
+    seams, crossings = model_out
+    parts: dict[str, torch.Tensor] = {}
+    if seams.shape[1]:
+        parts["seams"] = seam_loss(seams, targets["seams"])
+    if crossings.shape[1]:
+        parts["crossings"] = focal_loss(crossings, targets["crossings"])
+    total = sum(parts.values())
+    return total, {k: float(v.detach()) for k, v in parts.items()}
+
+
+def parameter_count(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

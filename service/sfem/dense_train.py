@@ -1,0 +1,593 @@
+"""Training a dense SFEM model (``dense.py``): the SLE+SCD1 network or SCD2, resumable.
+
+- **Data**: DATASET.md folders. Validation holds out whole garments (every image whose
+  name shares the garment prefix before the first ``-``), so that renders of one state
+  never sit on both sides.
+- **Samples**: the letterbox to ``imgsz`` composed with the geometric augmentation
+  (``data.sample_geometry``) and a random ``crop`` × ``crop`` window near the garment,
+  warped in one step; the labels follow the same map from their endpoints. The network is
+  fully convolutional, so it serves the full ``imgsz`` input it never saw whole.
+- **Targets**: seams drawn as lines ``line_width_px`` wide into one map per seam type on
+  the output grid; crossings as Gaussians of σ = ``crossing_sigma_px`` with exactly 1 at
+  the nearest cell (CenterNet's focal loss needs it).
+- **Every epoch**: the validation loss and the metrics the card reports (seam-line IoU
+  with lines 20 px at 1280, i.e. 10 px at 640; crossing precision and recall within the
+  same radius), ``last.pt`` with everything ``--resume`` needs, and, when the validation
+  score improves, the servable folder: ``checkpoint.pt``, ``model.onnx`` checked against
+  torch, ``card.json``. An interrupted run (Ctrl-C, a crash, a time budget) leaves the best
+  folder so far behind and resumes from ``last.pt``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+import warnings
+from pathlib import Path
+from typing import Literal
+
+import cv2
+import numpy as np
+import torch
+from pydantic import BaseModel, Field
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from service.sfem.data import (
+    Augmentation,
+    Sample,
+    photometric,
+    read_samples,
+    sample_geometry,
+    source_image,
+)
+from service.sfem.dense import (
+    DENSE_CHECKPOINT_VERSION,
+    DenseConfig,
+    DenseModelCard,
+    DenseSeamNet,
+    dense_loss,
+    parameter_count,
+)
+from service.sfem.dense_decode import decode_crossings, decode_seams, sigmoid
+from service.sfem.evaluate import match_crossings, precision_recall, seam_line_iou
+from service.sfem.geometry import SegmentLabel, clip_segment, transform_segment
+from service.sfem.inference import warp_image
+from service.sfem.vocabulary import CROSSING_TYPES, SEAM_TYPES
+
+ONNX_ATOL = 1e-3
+INPUT_NAME = "images"
+
+
+class ExportMismatch(RuntimeError):
+    """onnxruntime's output of an exported model differs from torch's."""
+
+
+class DenseTrainConfig(BaseModel):
+    """Everything a dense training run depends on; kept in ``last.pt`` and the card."""
+
+    task: Literal["sle+scd1", "scd2"] = "sle+scd1"
+    data: list[str] = Field(min_length=1, description="DATASET.md folders")
+    out: str
+    imgsz: int = Field(640, ge=64, description="Served input size (multiple of 32)")
+    crop: int = Field(384, ge=64, description="Training window (multiple of 32)")
+    batch: int = Field(8, ge=1)
+    epochs: int = Field(30, ge=1)
+    lr: float = Field(2e-3, gt=0)
+    weight_decay: float = Field(1e-4, ge=0)
+    seed: int = 0
+    val_fraction: float = Field(0.1, gt=0, lt=1, description="Share of garments held out")
+    val_metric_images: int = Field(48, ge=1, description="Validation images decoded per epoch")
+    max_minutes: float | None = Field(None, gt=0, description="Stop after this training time")
+    threads: int = Field(2, ge=1)
+    base_channels: int = Field(16, ge=4)
+    stride: Literal[2, 4] = 4
+    line_width_px: float = Field(6.0, gt=0, description="Seam target width, input px")
+    crossing_sigma_px: float = Field(6.0, gt=0, description="Crossing Gaussian σ, input px")
+    lambda_thres: float = Field(8.0, gt=0, description="Algorithm 1's λ at 640 (scaled)")
+    seam_map_dir: str | None = Field(None, description="SCD2: SLE seam-maps (default: GT)")
+    data_command: str = ""
+    train_command: str = ""
+
+    @property
+    def dense_config(self) -> DenseConfig:
+        return DenseConfig(
+            base_channels=self.base_channels,
+            stride=self.stride,
+            seam_types=len(SEAM_TYPES) if self.task == "sle+scd1" else 0,
+            crossing_types=len(CROSSING_TYPES),
+        )
+
+    @property
+    def lambda_input(self) -> float:
+        """λ in this model's input pixels: 8 at 640, scaled with the input size."""
+        return self.lambda_thres * self.imgsz / 640
+
+
+def garment_of(sample: Sample) -> str:
+    return sample.name.split("-", 1)[0]
+
+
+def split_by_garment(samples: list[Sample], fraction: float) -> tuple[list[Sample], list[Sample]]:
+    """Hold out every ⌈1/fraction⌉-th garment (by sorted name): stable across resumes."""
+    garments = sorted({garment_of(s) for s in samples})
+    if len(garments) < 2:
+        raise ValueError("need images of at least 2 garments to hold some out for validation")
+    every = max(2, round(1 / fraction))
+    held = {g for i, g in enumerate(garments) if i % every == every - 1} or {garments[-1]}
+    return [s for s in samples if garment_of(s) not in held], [
+        s for s in samples if garment_of(s) in held
+    ]
+
+
+# --- targets ---------------------------------------------------------------------------------
+
+
+def seam_targets(
+    segments: list[SegmentLabel], matrix: np.ndarray, size: int, stride: int, width_px: float
+) -> np.ndarray:
+    """(T, size/stride, size/stride) float32 line maps of the moved segments."""
+    cells = size // stride
+    maps = np.zeros((len(SEAM_TYPES), cells, cells), dtype=np.uint8)
+    thickness = max(1, round(width_px / stride))
+    shift = 4
+    for seg in segments:
+        moved = clip_segment(transform_segment(seg, matrix), size, size)
+        if moved is None:
+            continue
+        t = SEAM_TYPES.index(moved.type)
+        p1 = (moved.x1 / stride - 0.5, moved.y1 / stride - 0.5)
+        p2 = (moved.x2 / stride - 0.5, moved.y2 / stride - 0.5)
+        cv2.line(
+            maps[t],
+            tuple(round(v * (1 << shift)) for v in p1),
+            tuple(round(v * (1 << shift)) for v in p2),
+            1,
+            thickness,
+            cv2.LINE_8,
+            shift,
+        )
+    return maps.astype(np.float32)
+
+
+def crossing_targets(
+    crossings: np.ndarray, matrix: np.ndarray, size: int, stride: int, sigma_px: float
+) -> np.ndarray:
+    """(C, cells, cells) Gaussian heatmaps, exactly 1 at the cell nearest each crossing."""
+    cells = size // stride
+    heat = np.zeros((len(CROSSING_TYPES), cells, cells), dtype=np.float32)
+    sigma = max(sigma_px / stride, 0.8)
+    grid = np.arange(cells, dtype=np.float32)
+    for cls, cx, cy, *_ in np.asarray(crossings).reshape(-1, 5):
+        x, y, _ = matrix @ np.array([cx, cy, 1.0])
+        gx, gy = x / stride - 0.5, y / stride - 0.5
+        ix, iy = round(gx), round(gy)
+        if not (0 <= ix < cells and 0 <= iy < cells):
+            continue
+        g = np.exp(-((grid[None, :] - ix) ** 2 + (grid[:, None] - iy) ** 2) / (2 * sigma**2))
+        np.maximum(heat[int(cls)], g, out=heat[int(cls)])
+    return heat
+
+
+class DenseDataset:
+    """(image (3, S, S) float32, {"seams", "crossings"}) samples; random per (seed, epoch, index)."""
+
+    def __init__(
+        self,
+        samples: list[Sample],
+        config: DenseTrainConfig,
+        train: bool,
+    ):
+        self.samples = samples
+        self.config = config
+        self.train = train
+        self.size = config.crop if train else config.imgsz
+        self.augmentation = Augmentation() if train else Augmentation.none()
+        self.epoch = 0
+        self.seam_map_dir = Path(config.seam_map_dir) if config.seam_map_dir else None
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def image_of(self, sample: Sample) -> np.ndarray:
+        if self.config.task == "scd2":
+            return source_image(sample, "scd2", self.seam_map_dir)
+        return source_image(sample, "sle")
+
+    def matrix_of(self, sample: Sample, rng: np.random.Generator) -> np.ndarray:
+        cfg = self.config
+        m = sample_geometry(rng, sample.width, sample.height, cfg.imgsz, self.augmentation)
+        if not self.train or cfg.crop >= cfg.imgsz:
+            return m
+        # A window near the garment (its labels' centre) most of the time, anywhere otherwise.
+        points = [(s.x1, s.y1) for s in sample.segments] + [(s.x2, s.y2) for s in sample.segments]
+        points += [(c[1], c[2]) for c in sample.crossings]
+        if points and rng.random() < 0.85:
+            centre = (m @ np.array([*np.mean(points, axis=0), 1.0]))[:2]
+            centre = centre + rng.normal(0, cfg.crop / 6, 2)
+        else:
+            centre = rng.uniform(cfg.crop / 2, cfg.imgsz - cfg.crop / 2, 2)
+        ox, oy = np.clip(centre - cfg.crop / 2, 0, cfg.imgsz - cfg.crop)
+        # Whole strides, so the output grid of the window lines up with the full input's.
+        stride = cfg.stride
+        ox, oy = stride * round(ox / stride), stride * round(oy / stride)
+        return np.array([[1, 0, -ox], [0, 1, -oy], [0, 0, 1]], dtype=np.float64) @ m
+
+    def __getitem__(self, index: int):
+        cfg = self.config
+        sample = self.samples[index]
+        rng = np.random.default_rng((cfg.seed, self.epoch, index))
+        matrix = self.matrix_of(sample, rng)
+        image = warp_image(self.image_of(sample), matrix, self.size)
+        if self.train:
+            image = photometric(rng, image, self.augmentation)
+        targets = {
+            "crossings": crossing_targets(
+                sample.crossings, matrix, self.size, cfg.stride, cfg.crossing_sigma_px
+            )
+        }
+        if cfg.task == "sle+scd1":
+            targets["seams"] = seam_targets(
+                sample.segments, matrix, self.size, cfg.stride, cfg.line_width_px
+            )
+        return image.transpose(2, 0, 1).astype(np.float32) / 255.0, targets
+
+
+# --- export ----------------------------------------------------------------------------------
+
+
+def sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def export_onnx(model: DenseSeamNet, path: Path, imgsz: int, atol: float = ONNX_ATOL) -> float:
+    """Export for a (1, C, imgsz, imgsz) input; returns max |onnxruntime − torch| (checked)."""
+    import onnxruntime as ort
+
+    model = model.cpu().eval()
+    channels = model.config.in_channels
+    example = torch.rand(1, channels, imgsz, imgsz, generator=torch.Generator().manual_seed(0))
+    with torch.inference_mode():
+        expected = [t.numpy() for t in model(example)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        program = torch.onnx.export(
+            model,
+            (example,),
+            input_names=[INPUT_NAME],
+            output_names=["seams", "crossings"],
+            dynamo=True,
+            verbose=False,
+        )
+    tmp = path.with_name(f".{path.name}.tmp")
+    program.save(str(tmp))
+    session = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
+    got = session.run(None, {INPUT_NAME: example.numpy()})
+    diff = max(
+        (float(np.abs(g - e).max()) for g, e in zip(got, expected, strict=True) if e.size),
+        default=0.0,
+    )
+    if not diff <= atol:
+        tmp.unlink(missing_ok=True)
+        raise ExportMismatch(f"{path}: onnxruntime differs from torch by {diff:.3g} (> {atol:g})")
+    tmp.replace(path)
+    return diff
+
+
+def export_folder(model: DenseSeamNet, folder: Path, card: DenseModelCard) -> DenseModelCard:
+    """Write ``checkpoint.pt``, ``model.onnx`` (checked) and ``card.json`` with file hashes."""
+    folder.mkdir(parents=True, exist_ok=True)
+    ckpt = folder / card.checkpoint_file
+    tmp = ckpt.with_name(f".{ckpt.name}.tmp")
+    torch.save(
+        {
+            "version": DENSE_CHECKPOINT_VERSION,
+            "model": model.state_dict(),
+            "config": model.config.model_dump(),
+        },
+        tmp,
+    )
+    tmp.replace(ckpt)
+    card.onnx_max_abs_diff = export_onnx(model, folder / card.onnx_file, card.imgsz)
+    card.files_sha256 = {
+        name: sha256(folder / name) for name in (card.onnx_file, card.checkpoint_file)
+    }
+    card.save(folder)
+    return card
+
+
+# --- validation ------------------------------------------------------------------------------
+
+
+class EpochLog(BaseModel):
+    epoch: int
+    train_loss: float
+    val_loss: float
+    seam_line_iou: float | None = None
+    crossing_precision: float | None = None
+    crossing_recall: float | None = None
+    score: float
+    predictions: int
+    seconds: float
+
+
+def val_score(iou: float | None, precision: float | None, recall: float | None, task: str) -> float:
+    f1 = (
+        2 * precision * recall / (precision + recall)
+        if precision is not None and recall is not None and precision + recall > 0
+        else 0.0
+    )
+    if task == "scd2":
+        return f1
+    return (iou or 0.0) + 0.5 * f1
+
+
+@torch.no_grad()
+def validate(
+    model: DenseSeamNet, dataset: DenseDataset, config: DenseTrainConfig, card: DenseModelCard
+) -> dict:
+    """Validation loss over the whole set; decoded metrics over the first images."""
+    model.eval()
+    loader = DataLoader(dataset, batch_size=config.batch, shuffle=False, num_workers=0)
+    total, count = 0.0, 0
+    ious: list[float] = []
+    counts = np.zeros(3, dtype=int)
+    predictions = 0
+    thickness = 20 * config.imgsz / 1280
+    seen = 0
+    for images, targets in loader:
+        seams, crossings = model(images)
+        loss, _ = dense_loss((seams, crossings), targets)
+        total += float(loss) * len(images)
+        count += len(images)
+        for b in range(len(images)):
+            if seen >= config.val_metric_images:
+                break
+            sample = dataset.samples[seen]
+            seen += 1
+            matrix = sample_geometry(
+                np.random.default_rng(0),
+                sample.width,
+                sample.height,
+                config.imgsz,
+                Augmentation.none(),
+            )
+            if seams.shape[1]:
+                segs = decode_seams(
+                    sigmoid(seams[b].numpy()),
+                    SEAM_TYPES,
+                    config.stride,
+                    card.seam_threshold,
+                    card.max_deviation_px,
+                    card.min_segment_px,
+                )
+                predictions += len(segs)
+                gt = [
+                    m
+                    for s in sample.segments
+                    if (m := clip_segment(transform_segment(s, matrix), config.imgsz, config.imgsz))
+                ]
+                iou = seam_line_iou([s for s, _ in segs], gt, config.imgsz, config.imgsz, thickness)
+                if iou is not None:
+                    ious.append(iou)
+            rows = decode_crossings(
+                crossings[b].numpy(), config.stride, card.crossing_threshold, card.crossing_box_px
+            )
+            predictions += len(rows)
+            gt_c = np.array(
+                [[c[0], *(matrix @ np.array([c[1], c[2], 1.0]))[:2]] for c in sample.crossings]
+            ).reshape(-1, 3)
+            counts += match_crossings(rows[:, :4], gt_c, thickness)
+    precision, recall = precision_recall(*counts.tolist())
+    iou = float(np.mean(ious)) if ious else None
+    return {
+        "val_loss": total / max(count, 1),
+        "seam_line_iou": iou,
+        "crossing_precision": precision,
+        "crossing_recall": recall,
+        "score": val_score(iou, precision, recall, config.task),
+        "predictions": predictions,
+    }
+
+
+def crossing_box_side(samples: list[Sample], scale: float) -> float:
+    sides = [max(c[3], c[4]) * scale for s in samples for c in s.crossings]
+    return float(np.median(sides)) if sides else 24.0
+
+
+# --- the loop --------------------------------------------------------------------------------
+
+
+def train_dense(config: DenseTrainConfig, resume: bool = False) -> DenseModelCard:
+    """Train (or resume) a dense model into ``config.out``; returns the best folder's card."""
+    for name in ("imgsz", "crop"):
+        if getattr(config, name) % 32:
+            raise ValueError(f"{name} must be a multiple of 32, got {getattr(config, name)}")
+    torch.manual_seed(config.seed)
+    torch.set_num_threads(config.threads)
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    samples: list[Sample] = []
+    for folder in config.data:
+        samples += read_samples(Path(folder))
+    train_samples, val_samples = split_by_garment(samples, config.val_fraction)
+    model = DenseSeamNet(config.dense_config)
+    optimizer = torch.optim.AdamW(
+        model.parameters(), lr=config.lr, weight_decay=config.weight_decay
+    )
+    steps_per_epoch = math.ceil(len(train_samples) / config.batch)
+    total_steps = steps_per_epoch * config.epochs
+    warmup = min(200, total_steps // 10 + 1)
+
+    def lr_factor(step: int) -> float:
+        if step < warmup:
+            return (step + 1) / warmup
+        progress = min(1.0, (step - warmup) / max(1, total_steps - warmup))
+        return 0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * progress))
+
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lr_factor)
+    start_epoch, log, train_seconds, best = 0, [], 0.0, None
+    last = out / "last.pt"
+    if resume and last.exists():
+        state = torch.load(last, map_location="cpu", weights_only=False)
+        if state.get("version") != DENSE_CHECKPOINT_VERSION:
+            raise ValueError(f"{last} is not a version {DENSE_CHECKPOINT_VERSION} dense checkpoint")
+        before = DenseTrainConfig.model_validate(state["config"])
+        for key in ("task", "imgsz", "base_channels", "stride"):
+            if getattr(before, key) != getattr(config, key):
+                raise ValueError(
+                    f"--resume: {key} was {getattr(before, key)!r}, now {getattr(config, key)!r}"
+                )
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        start_epoch = state["epoch"] + 1
+        log = [EpochLog.model_validate(e) for e in state["log"]]
+        train_seconds = state["train_seconds"]
+        best = state["best"]
+    elif resume:
+        print(f"--resume: no {last} yet, starting afresh")
+    scale = config.imgsz / max(max(s.width, s.height) for s in samples)
+    card = DenseModelCard(
+        task=config.task,
+        seam_types=list(SEAM_TYPES) if config.task == "sle+scd1" else [],
+        crossing_types=list(CROSSING_TYPES),
+        config=config.dense_config,
+        imgsz=config.imgsz,
+        lambda_thres=config.lambda_input,
+        min_segment_px=config.lambda_input,
+        crossing_box_px=crossing_box_side(samples, scale),
+        seam_map_source=(
+            None if config.task != "scd2" else (config.seam_map_dir or "ground_truth")
+        ),
+        dataset=", ".join(config.data),
+        data_command=config.data_command,
+        train_command=config.train_command,
+        seed=config.seed,
+        train_images=len(train_samples),
+        val_images=len(val_samples),
+        threads=config.threads,
+    )
+    train_set = DenseDataset(train_samples, config, train=True)
+    val_set = DenseDataset(val_samples, config, train=False)
+    print(
+        f"dense {config.task}: {parameter_count(model) / 1e6:.2f} M parameters, "
+        f"{len(train_samples)} training and {len(val_samples)} validation images "
+        f"({len({garment_of(s) for s in val_samples})} held-out garments), "
+        f"{config.crop}² crops, serving at {config.imgsz}²"
+    )
+
+    def save_last(epoch: int) -> None:
+        tmp = last.with_name(".last.pt.tmp")
+        torch.save(
+            {
+                "version": DENSE_CHECKPOINT_VERSION,
+                "config": config.model_dump(),
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(),
+                "epoch": epoch,
+                "log": [e.model_dump() for e in log],
+                "train_seconds": train_seconds,
+                "best": best,
+            },
+            tmp,
+        )
+        tmp.replace(last)
+
+    def write_log() -> None:
+        from service.sfem.dataset import atomic_write_text
+
+        atomic_write_text(
+            out / "train_log.json", json.dumps([e.model_dump() for e in log], indent=1)
+        )
+
+    epoch = start_epoch
+    try:
+        for epoch in range(start_epoch, config.epochs):
+            if config.max_minutes is not None and train_seconds >= config.max_minutes * 60:
+                print(f"time budget of {config.max_minutes} min reached after {epoch} epochs")
+                break
+            started = time.perf_counter()
+            model.train()
+            train_set.set_epoch(epoch)
+            loader = DataLoader(
+                train_set,
+                batch_size=config.batch,
+                shuffle=True,
+                num_workers=1,
+                persistent_workers=False,
+                generator=torch.Generator().manual_seed(config.seed * 1000 + epoch),
+                drop_last=len(train_set) > config.batch,
+            )
+            running, n = 0.0, 0
+            bar = tqdm(loader, desc=f"epoch {epoch + 1}/{config.epochs}", unit="batch", leave=False)
+            for images, targets in bar:
+                loss, _ = dense_loss(model(images), targets)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+                optimizer.step()
+                scheduler.step()
+                running += float(loss.detach())
+                n += 1
+                bar.set_postfix(loss=f"{running / n:.3f}")
+            metrics = validate(model, val_set, config, card)
+            seconds = time.perf_counter() - started
+            train_seconds += seconds
+            entry = EpochLog(
+                epoch=epoch + 1, train_loss=running / max(n, 1), seconds=seconds, **metrics
+            )
+            log.append(entry)
+            improved = best is None or entry.score > best
+            if improved:
+                best = entry.score
+                card.epochs = epoch + 1
+                card.best_epoch = epoch + 1
+                card.best_val_score = entry.score
+                card.train_seconds = train_seconds
+                card.metrics["validation"] = entry.model_dump()
+                export_folder(model, out, card)
+            save_last(epoch)
+            write_log()
+            iou = "-" if entry.seam_line_iou is None else f"{entry.seam_line_iou:.3f}"
+            p = "-" if entry.crossing_precision is None else f"{entry.crossing_precision:.2f}"
+            r = "-" if entry.crossing_recall is None else f"{entry.crossing_recall:.2f}"
+            print(
+                f"epoch {epoch + 1}: train {entry.train_loss:.3f}, val {entry.val_loss:.3f}, "
+                f"line IoU {iou}, crossings P {p} R {r}, {entry.predictions} predictions, "
+                f"{seconds:.0f} s{' (best, exported)' if improved else ''}",
+                flush=True,
+            )
+    except KeyboardInterrupt:
+        print("interrupted: the best model so far is in", out)
+        raise
+    finally:
+        if log:
+            # The card of the folder as it stands, with the whole curve for the record.
+            try:
+                saved = DenseModelCard.load(out)
+                saved.metrics["curve"] = [e.model_dump() for e in log]
+                saved.metrics["epochs_run"] = len(log)
+                saved.metrics["train_seconds_total"] = train_seconds
+                saved.save(out)
+            except (FileNotFoundError, ValueError):
+                pass
+    final = DenseModelCard.load(out)
+    last_entry = log[-1] if log else None
+    if last_entry is not None and last_entry.predictions == 0:
+        warnings.warn(
+            f"the trained model predicts nothing on {min(len(val_samples), config.val_metric_images)} "
+            "validation images: train longer or on more data before serving it",
+            stacklevel=2,
+        )
+    return final

@@ -1,0 +1,282 @@
+"""The dense SFEM: targets, decoding, training, export, resume and the served pipeline."""
+
+from __future__ import annotations
+
+import json
+import sys
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from service.sfem.dense import DenseConfig, DenseModelCard, DenseSeamNet, is_dense_folder
+from service.sfem.dense_decode import decode_crossings, decode_seams, trace_skeleton
+from service.sfem.dense_infer import DenseDetector, load_detector
+from service.sfem.dense_train import (
+    DenseTrainConfig,
+    crossing_targets,
+    garment_of,
+    seam_targets,
+    split_by_garment,
+    train_dense,
+)
+from service.sfem.geometry import SegmentLabel
+from service.sfem.inference import SeamPipeline
+from service.sfem.vocabulary import SEAM_TYPES
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_data_sfem import write_tiny_dataset
+
+torch.set_num_threads(1)
+IDENTITY = np.eye(3)
+
+
+# --- targets -----------------------------------------------------------------------------------
+
+
+def test_seam_target_draws_each_type_on_its_own_map_at_the_stride():
+    segs = [SegmentLabel("dotted", 8, 20, 56, 20), SegmentLabel("neckline", 30, 4, 30, 60)]
+    maps = seam_targets(segs, IDENTITY, 64, 4, 4.0)
+    assert maps.shape == (4, 16, 16)
+    dotted, neckline = SEAM_TYPES.index("dotted"), SEAM_TYPES.index("neckline")
+    # y = 20 px is cell row 20/4 − 0.5 = 4.5: rows 4 and 5 carry the line, from x 8 to 56
+    rows = np.flatnonzero(maps[dotted].any(axis=1))
+    assert set(rows) <= {4, 5} and rows.size >= 1
+    cols = np.flatnonzero(maps[dotted].any(axis=0))  # x 8..56 px: cells 1.5..13.5
+    assert cols.min() in (1, 2) and cols.max() in (13, 14)
+    assert np.flatnonzero(maps[neckline].any(axis=0)).tolist() in ([6, 7], [7], [6])
+    assert maps[SEAM_TYPES.index("solid")].sum() == 0
+
+
+def test_seam_target_follows_the_geometric_map():
+    seg = [SegmentLabel("solid", 0, 8, 32, 8)]
+    shift = np.array([[1, 0, 16], [0, 1, 16], [0, 0, 1]], float)
+    a = seam_targets(seg, IDENTITY, 64, 4, 4.0)[0]
+    b = seam_targets(seg, shift, 64, 4, 4.0)[0]
+    assert np.array_equal(np.roll(np.roll(a, 4, 0), 4, 1)[4:, 4:], b[4:, 4:])
+
+
+def test_crossing_target_is_one_at_the_nearest_cell_only():
+    crossings = np.array([[1, 30.0, 18.0, 8, 8]])
+    heat = crossing_targets(crossings, IDENTITY, 64, 4, 6.0)
+    assert heat.shape == (3, 16, 16)
+    assert np.argwhere(heat[1] == 1).tolist() == [[4, 7]]  # (18/4 − .5, 30/4 − .5) rounded
+    assert heat[0].max() == 0 and heat[2].max() == 0
+    assert 0 < heat[1, 4, 8] < 1
+
+
+# --- decoding -----------------------------------------------------------------------------------
+
+
+def test_trace_skeleton_walks_an_l_shape_as_one_or_two_paths_covering_every_pixel():
+    sk = np.zeros((20, 20), bool)
+    sk[5, 3:15] = True
+    sk[5:17, 14] = True
+    paths = trace_skeleton(sk)
+    covered = {(int(x), int(y)) for p in paths for x, y in p}
+    assert covered == {(x, y) for y, x in zip(*np.nonzero(sk), strict=True)}
+
+
+def test_trace_skeleton_cuts_a_loop_with_no_ends():
+    sk = np.zeros((12, 12), bool)
+    cv2.rectangle(sk.view(np.uint8), (2, 2), (9, 9), 1, 1)
+    paths = trace_skeleton(sk)
+    assert len(paths) == 1 and len(paths[0]) == sk.sum() + 1  # closed: first point repeated
+
+
+def test_decode_seams_recovers_a_bent_seam_as_two_straight_segments_of_its_type():
+    prob = np.zeros((4, 40, 40))
+    canvas = np.zeros((40, 40), np.uint8)
+    cv2.line(canvas, (4, 30), (20, 30), 1, 2)
+    cv2.line(canvas, (20, 30), (20, 6), 1, 2)
+    prob[SEAM_TYPES.index("inward")] = canvas * 0.9
+    prob[SEAM_TYPES.index("solid")] = canvas * 0.3  # lower: the argmax gives the pixel to inward
+    found = decode_seams(prob, SEAM_TYPES, 4, 0.5, max_deviation_px=4.0, min_length_px=8.0)
+    assert {s.type for s, _ in found} == {"inward"}
+    assert 1 <= len(found) <= 3
+    ends = np.array([[s.x1, s.y1, s.x2, s.y2] for s, _ in found]).reshape(-1, 2)
+    # the corner (20.5·4, 30.5·4) and both far ends are among the endpoints, within 2 cells
+    for target in ((4.5 * 4, 30.5 * 4), (20.5 * 4, 30.5 * 4), (20.5 * 4, 6.5 * 4)):
+        assert np.min(np.hypot(*(ends - target).T)) <= 8
+    assert all(abs(score - 0.9) < 1e-6 for _, score in found)
+
+
+def test_decode_seams_below_the_threshold_finds_nothing():
+    prob = np.full((4, 16, 16), 0.2)
+    assert decode_seams(prob, SEAM_TYPES, 4, 0.5, 4.0, 8.0) == []
+
+
+def test_decode_crossings_finds_the_peak_with_sub_cell_position():
+    logits = np.full((3, 16, 16), -8.0)
+    yy, xx = np.mgrid[0:16, 0:16]
+    logits[2] = 6 - ((xx - 9.3) ** 2 + (yy - 4.0) ** 2)  # peak between cells 9 and 10
+    rows = decode_crossings(logits, 4, 0.3, 24.0)
+    assert rows.shape == (1, 6) and rows[0, 0] == 2
+    assert abs(rows[0, 2] - (9.3 + 0.5) * 4) < 1.5 and abs(rows[0, 3] - 4.5 * 4) < 1.0
+    assert rows[0, 4] == rows[0, 5] == 24.0
+
+
+# --- training -------------------------------------------------------------------------------------
+
+
+def test_split_by_garment_never_puts_one_garment_on_both_sides(tmp_path):
+    names = [f"g{g:05d}-{k}-{r}" for g in range(10) for k in range(3) for r in range(2)]
+
+    class S:
+        def __init__(self, name):
+            self.name = name
+
+    train, val = split_by_garment([S(n) for n in names], 0.1)
+    assert {garment_of(s) for s in train}.isdisjoint({garment_of(s) for s in val})
+    assert len(val) == 6 and len(train) == 54
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> Path:
+    return write_tiny_dataset(tmp_path_factory.mktemp("dense") / "data", count=10, size=(64, 64))
+
+
+def quiet_train(config: DenseTrainConfig, resume: bool = False) -> DenseModelCard:
+    """A toy run; it may well predict nothing, which ``train_dense`` rightly warns about."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "the trained model predicts nothing", UserWarning)
+        return train_dense(config, resume=resume)
+
+
+def tiny(data: Path, out: Path, **kw) -> DenseTrainConfig:
+    fields = {
+        "data": [str(data)],
+        "out": str(out),
+        "imgsz": 64,
+        "crop": 64,
+        "batch": 4,
+        "epochs": 3,
+        "lr": 5e-3,
+        "base_channels": 4,
+        "val_fraction": 0.5,
+        "val_metric_images": 4,
+        "threads": 1,
+        "lambda_thres": 8.0,
+        **kw,
+    }
+    return DenseTrainConfig(**fields)
+
+
+@pytest.fixture(scope="module")
+def trained(data, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sfem")
+    card = quiet_train(tiny(data, out, epochs=4))
+    return out, card
+
+
+def test_training_lowers_the_loss_and_leaves_a_servable_folder(trained):
+    out, card = trained
+    curve = card.metrics["curve"]
+    assert len(curve) == 4
+    assert curve[-1]["train_loss"] < curve[0]["train_loss"]
+    assert is_dense_folder(out) and (out / "model.onnx").is_file() and (out / "last.pt").is_file()
+    assert card.onnx_max_abs_diff is not None and card.onnx_max_abs_diff <= 1e-3
+    assert set(card.files_sha256) == {"model.onnx", "checkpoint.pt"}
+    assert card.best_epoch is not None and 1 <= card.best_epoch <= 4
+    log = json.loads((out / "train_log.json").read_text())
+    assert [e["epoch"] for e in log] == [1, 2, 3, 4]
+
+
+def test_onnx_and_torch_backends_agree(trained, data):
+    out, _ = trained
+    image = np.asarray(cv2.imread(str(next((data / "images").glob("*.png")))))[..., ::-1].copy()
+    onnx = DenseDetector(out, backend="onnx", threads=1)
+    torch_ = DenseDetector(out, backend="torch")
+    a, b = onnx.maps(image), torch_.maps(image)
+    assert np.abs(a[0] - b[0]).max() < 1e-3 and np.abs(a[1] - b[1]).max() < 1e-3
+
+
+def test_resume_continues_from_last_epoch(data, tmp_path):
+    quiet_train(tiny(data, tmp_path, epochs=1))
+    card = quiet_train(tiny(data, tmp_path, epochs=2), resume=True)
+    assert [e["epoch"] for e in card.metrics["curve"]] == [1, 2]
+
+
+def test_resume_refuses_another_network(data, tmp_path):
+    quiet_train(tiny(data, tmp_path, epochs=1))
+    with pytest.raises(ValueError, match="base_channels"):
+        train_dense(tiny(data, tmp_path, epochs=2, base_channels=8), resume=True)
+
+
+def test_a_model_that_predicts_nothing_is_reported(data, tmp_path):
+    # one step at a tiny learning rate: the heads stay at their prior, below every threshold
+    with pytest.warns(UserWarning, match="predicts nothing"):
+        train_dense(tiny(data, tmp_path, epochs=1, lr=1e-9))
+
+
+def test_a_time_budget_stops_training_with_the_best_folder_kept(data, tmp_path):
+    card = quiet_train(tiny(data, tmp_path, epochs=50, max_minutes=1e-6))
+    assert card.metrics["epochs_run"] == 1  # the budget is checked before each epoch
+
+
+# --- the served pipeline ------------------------------------------------------------------------------
+
+
+def test_pipeline_runs_a_shared_sle_scd1_network_once(trained, data, tmp_path):
+    out, _ = trained
+    scd2_out = tmp_path / "scd2"
+    quiet_train(tiny(data, scd2_out, task="scd2", epochs=1))
+    sle = load_detector(out)
+    assert isinstance(sle, DenseDetector) and sle.task == "sle+scd1"
+    calls = []
+    original = sle.analyse
+
+    def counting(image):
+        calls.append(1)
+        return original(image)
+
+    sle.analyse = counting
+    pipeline = SeamPipeline(sle=sle, scd1=sle, scd2=load_detector(scd2_out))
+    image = (np.random.default_rng(0).random((48, 80, 3)) * 255).astype(np.uint8)
+    result = pipeline.detect(image)
+    assert len(calls) == 1  # SLE and SCD1 from one forward pass
+    assert result.seam_map.shape == image.shape
+    for s in result.segments:
+        assert set(s) == {"type", "orientation", "x1", "y1", "x2", "y2", "confidence"}
+    assert "scd2" in result.timing_ms
+
+
+def test_a_dense_scd2_cannot_serve_as_the_sle(trained, data, tmp_path):
+    scd2_out = tmp_path / "scd2"
+    quiet_train(tiny(data, scd2_out, task="scd2", epochs=1))
+    from service.sfem.inference import ModelLoadError
+
+    with pytest.raises(ModelLoadError, match="scd2 model"):
+        SeamPipeline(sle=load_detector(scd2_out))
+
+
+def test_a_corrupt_card_is_a_load_error(tmp_path):
+    from service.sfem.inference import ModelLoadError
+
+    (tmp_path / "card.json").write_text('{"format": "sis-dense-detector", "task": 3}')
+    with pytest.raises(ModelLoadError, match="invalid model card"):
+        DenseDetector(tmp_path)
+
+
+def test_network_outputs_keep_their_places_without_a_seam_head():
+    model = DenseSeamNet(DenseConfig(base_channels=4, seam_types=0)).eval()
+    seams, crossings = model(torch.zeros(1, 3, 64, 64))
+    assert seams.shape == (1, 0, 16, 16) and crossings.shape == (1, 3, 16, 16)
+    with pytest.raises(ValueError, match="needs a seam head"):
+        DenseConfig(seam_types=0, crossing_types=0)
+
+
+def test_card_round_trips(tmp_path):
+    card = DenseModelCard(
+        task="scd2",
+        seam_types=[],
+        crossing_types=["shoulder", "bottom_hem", "neck_point"],
+        config=DenseConfig(seam_types=0),
+        imgsz=320,
+        lambda_thres=4.0,
+    )
+    card.save(tmp_path)
+    assert DenseModelCard.load(tmp_path) == card
