@@ -15,6 +15,10 @@ from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 
+# The detectors and the decision-matrix prior that ship with the project (models/).
+SHIPPED_MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
+
+
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="SIS_", env_file=".env", extra="ignore")
 
@@ -29,6 +33,16 @@ class Settings(BaseSettings):
         None, description="PostgreSQL schema to use (created if missing); None = the default"
     )
     sqlite_busy_timeout_ms: int = 5000
+    database_pool_size: int = Field(8, ge=1, description="Connections kept open per process")
+    database_max_overflow: int = Field(
+        32, ge=0, description="Connections opened beyond the pool under load"
+    )
+    database_pool_timeout_s: float = Field(
+        5.0, gt=0, description="Longest wait for a connection; then 503 with Retry-After"
+    )
+    min_free_bytes: int = Field(
+        64 * 1024 * 1024, ge=0, description="/readyz reports the data folder full below this"
+    )
 
     # --- HTTP --------------------------------------------------------------------
     host: str = "127.0.0.1"
@@ -41,14 +55,30 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(32 * 1024 * 1024, description="Largest accepted request body")
     max_image_pixels: int = Field(40_000_000, description="Largest accepted image (w*h)")
     cors_origins: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    worker_threads: int = Field(
+        32,
+        ge=1,
+        description="Threads for the blocking work of requests (database, images, DMIM); "
+        "keep below database_pool_size + database_max_overflow",
+    )
+    body_timeout_s: float = Field(
+        30.0, gt=0, description="Longest wait for the rest of a request body; then 408"
+    )
 
     # --- perception ----------------------------------------------------------------
-    models_dir: Path = Field(Path("./models"), description="Folder the model names resolve in")
-    sle_model: str | None = Field(
-        None, description="SLE model folder (name under models_dir or a path)"
+    models_dir: Path = Field(
+        SHIPPED_MODELS_DIR,
+        description="Folder the model names resolve in (default: the shipped models/)",
     )
-    scd1_model: str | None = None
-    scd2_model: str | None = None
+    sle_model: str | None = Field(
+        "sle_scd1",
+        description="SLE model folder (name under models_dir or a path; empty: none). The "
+        "shipped sle_scd1 is the dense SLE whose network also carries SCD1",
+    )
+    scd1_model: str | None = Field(
+        "sle_scd1", description="SCD1 model folder; the same folder as the SLE shares its pass"
+    )
+    scd2_model: str | None = Field("scd2", description="SCD2 model folder (on the seam-map)")
     onnx_threads: int = Field(2, description="Intra-op threads of onnxruntime sessions")
     crossings_per_type: int = Field(2, description="Kept per crossing type after the SCD merge")
     lambda_thres: int = Field(8, description="Algorithm 1's minimum box side, in pixels")

@@ -22,6 +22,11 @@ from service.api.app import create_app
 from service.db.engine import drop_schema, make_engine
 from service.settings import Settings
 
+# The services the suite starts load no detector unless a test names one; the shipped
+# models are loaded and checked by tests/sfem/test_shipped_models.py.
+for _setting in ("SIS_SLE_MODEL", "SIS_SCD1_MODEL", "SIS_SCD2_MODEL"):
+    os.environ.setdefault(_setting, "")
+
 POSTGRES_URL = os.environ.get("SIS_TEST_POSTGRES_URL", "postgresql://postgres@127.0.0.1:5432/test")
 
 

@@ -35,6 +35,12 @@ def register(subparsers) -> None:
         help="seconds to wait for a service that is gone",
     )
     parser.add_argument("--timeout", type=float, default=30.0, help="per-request timeout, seconds")
+    parser.add_argument(
+        "--oracle-seams",
+        action="store_true",
+        help="send the simulated cell's ground-truth seams instead of the image (the "
+        "perception upper bound; stored trials' policy gets '+gt-seams')",
+    )
     parser.set_defaults(handler=run)
 
 
@@ -72,6 +78,15 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         service_wait_s=args.service_wait,
     )
+    if args.oracle_seams:
+        if cell.ground_truth is None:
+            client.close()
+            outbox.close()
+            print(
+                "error: --oracle-seams needs a simulated cell (its ground truth)", file=sys.stderr
+            )
+            return 2
+        runner.use_ground_truth = True
     try:
         with cell:
             results = runner.run(args.trials)

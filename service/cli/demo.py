@@ -23,15 +23,6 @@ SIM_CELL_CONFIG = REPO / "robot_client" / "configs" / "sim-cell.toml"
 MODEL_NAMES = ("sle", "scd1", "scd2")
 
 
-def shipped_models(models_dir: Path) -> dict[str, str]:
-    """The detector settings for the models found in ``models_dir`` (each a folder with model.onnx)."""
-    found = {}
-    for name in MODEL_NAMES:
-        if (models_dir / name / "model.onnx").exists():
-            found[f"{name}_model"] = str(models_dir / name)
-    return found
-
-
 def start_server(settings) -> tuple[object, threading.Thread]:
     import uvicorn
 
@@ -62,11 +53,15 @@ def wait_ready(url: str, server, timeout_s: float = 120.0) -> None:
     raise RuntimeError(f"the service did not come up at {url}")
 
 
-def robot_command(url: str, trials: int, cell: Path, seed: int | None) -> list[str]:
+def robot_command(
+    url: str, trials: int, cell: Path, seed: int | None, oracle_seams: bool = False
+) -> list[str]:
     exe = shutil.which("sis-robot", path=str(Path(sys.executable).parent)) or "sis-robot"
     command = [exe, "run", "--cell", str(cell), "--service", url, "--trials", str(trials)]
     if seed is not None:
         command += ["--seed", str(seed)]
+    if oracle_seams:
+        command.append("--oracle-seams")
     return command
 
 
@@ -77,12 +72,6 @@ def demo(args: argparse.Namespace) -> int:
     overrides = {"host": "127.0.0.1", "port": args.port}
     if args.data_dir:
         overrides["data_dir"] = args.data_dir
-    if not (base.sle_model or base.scd1_model or base.scd2_model):
-        overrides.update(
-            shipped_models(
-                base.models_dir if base.models_dir.is_absolute() else REPO / base.models_dir
-            )
-        )
     settings = Settings(**overrides)
     url = f"http://{settings.host}:{settings.port}"
     server, thread = start_server(settings)
@@ -93,17 +82,26 @@ def demo(args: argparse.Namespace) -> int:
             f"sis demo: {exc} (is port {settings.port} already in use? try --port)", file=sys.stderr
         )
         return 2
-    detectors = [n for n in MODEL_NAMES if getattr(settings, f"{n}_model")]
+    detectors = [
+        f"{n} ({settings.model_path(getattr(settings, f'{n}_model'))})"
+        for n in MODEL_NAMES
+        if getattr(settings, f"{n}_model")
+    ]
     print(f"SIS service:  {url}   (store: {settings.resolved_database_url})")
     print(f"Dashboard:    {url}/dashboard")
     print(f"API docs:     {url}/docs")
     print(
-        f"Detectors:    {', '.join(detectors) if detectors else 'none shipped: the simulated cell sends its ground-truth seams'}"
+        f"Detectors:    {', '.join(detectors) if detectors else 'none (SIS_*_MODEL empty)'}"
+        + (
+            "   [--oracle-seams: the cell sends its ground-truth seams]"
+            if args.oracle_seams
+            else ""
+        )
     )
     sys.stdout.flush()
     rc = 0
     if args.trials > 0:
-        command = robot_command(url, args.trials, args.cell, args.seed)
+        command = robot_command(url, args.trials, args.cell, args.seed, args.oracle_seams)
         print("Simulated cell:", " ".join(command), flush=True)
         env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
         try:
@@ -150,5 +148,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--exit-after-trials", action="store_true", help="stop the service when the episodes end"
+    )
+    parser.add_argument(
+        "--oracle-seams",
+        action="store_true",
+        help="the simulated cell sends its ground-truth seams instead of its camera image "
+        "(the perception upper bound; trials' policy reads '+gt-seams')",
     )
     parser.set_defaults(handler=demo)

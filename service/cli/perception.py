@@ -48,6 +48,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="SCD2: folder of SLE seam-maps (default: drawn from the labels)",
     )
     t.add_argument(
+        "--sle",
+        type=Path,
+        default=None,
+        help="SCD2: draw the training seam-maps with this trained SLE (into OUT/seam_maps), "
+        "as the paper does",
+    )
+    t.add_argument(
         "--data-command", default="", help="the command that made the data (for the card)"
     )
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
@@ -94,6 +101,18 @@ def run_train(args: argparse.Namespace) -> int:
 
     scd2 = args.task == "scd2"
     imgsz = args.imgsz or (320 if scd2 else 640)
+    if args.sle is not None:
+        if not scd2:
+            return fail("--sle only applies to scd2")
+        from service.sfem.data import read_samples, write_sle_seam_maps
+
+        samples = [s for d in args.data for s in read_samples(d)]
+        if len({s.name for s in samples}) != len(samples):
+            return fail("--sle needs image names unique across the --data folders")
+        try:
+            args.seam_maps = write_sle_seam_maps(args.sle, samples, args.out / "seam_maps")
+        except (ValueError, FileNotFoundError) as exc:
+            return fail(str(exc))
     try:
         config = DenseTrainConfig(
             task=args.task,

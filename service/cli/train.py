@@ -41,6 +41,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         parser.add_argument("--stride", type=int, choices=(4, 8), default=8)
         parser.add_argument("--head-channels", type=int, default=64)
         parser.add_argument("--seed", type=int, default=0)
+        parser.add_argument(
+            "--max-minutes", type=float, default=None, help="stop after this training time"
+        )
         if task == "scd2":
             parser.add_argument(
                 "--sle",
@@ -99,6 +102,7 @@ def run_train(args: argparse.Namespace) -> int:
             stride=args.stride,
             head_channels=args.head_channels,
             seed=args.seed,
+            max_minutes=args.max_minutes,
         )
     except ValidationError as exc:
         return fail(f"invalid option: {exc}")

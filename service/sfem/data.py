@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from service.sfem.dataset import load_dataset
 from service.sfem.geometry import SegmentLabel, clip_segment, segment_to_box, transform_segment
-from service.sfem.inference import Detector, detections_to_segments, warp_image
+from service.sfem.inference import detections_to_segments, warp_image
 from service.sfem.seam_map import draw_seam_map
 from service.sfem.vocabulary import CROSSING_TYPES, NUM_SLE_CLASSES, sle_class_name
 
@@ -335,12 +335,22 @@ class SeamDataset:
 
 def write_sle_seam_maps(sle_folder: Path, samples: list[Sample], out_dir: Path) -> Path:
     """Draw a trained SLE's predicted segments on every image: SCD2's training input."""
-    sle = Detector(sle_folder)
-    if sle.task != "sle":
+    from service.sfem.dense_infer import load_detector
+
+    sle = load_detector(sle_folder)
+    if sle.task not in ("sle", "sle+scd1"):
         raise ValueError(f"--sle {sle_folder} is a {sle.task} model, not an SLE")
     out_dir.mkdir(parents=True, exist_ok=True)
     for sample in tqdm(samples, desc="seam-maps from the SLE", unit="image"):
+        path = out_dir / f"{sample.name}.png"
+        if path.exists():  # a rerun after an interruption goes on where it stopped
+            continue
         image = read_rgb(sample.image_path)
-        segments = [seg for seg, _, _ in detections_to_segments(sle.detect(image))]
-        Image.fromarray(draw_seam_map(image, segments)).save(out_dir / f"{sample.name}.png")
+        if hasattr(sle, "analyse"):
+            segments = [seg for seg, _, _ in sle.analyse(image).segments]
+        else:
+            segments = [seg for seg, _, _ in detections_to_segments(sle.detect(image))]
+        tmp = path.with_name(f".{path.name}.tmp.png")
+        Image.fromarray(draw_seam_map(image, segments)).save(tmp)
+        tmp.replace(path)
     return out_dir

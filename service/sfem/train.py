@@ -12,6 +12,7 @@ that ``inference.Detector`` loads.
 from __future__ import annotations
 
 import math
+import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -72,6 +73,9 @@ class TrainConfig(BaseModel):
     head_channels: int = 64
     augmentation: Augmentation = Field(default_factory=Augmentation)
     seed: int = 0
+    max_minutes: float | None = Field(
+        None, gt=0, description="Stop after this much training time (checked between epochs)"
+    )
 
     def detector_config(self) -> DetectorConfig:
         return DetectorConfig(
@@ -294,7 +298,56 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
     else:
         log.initial_val_loss = validation_loss(model, val_loader, device)
 
+    started = time.perf_counter()
+    try:
+        _train_epochs(
+            config,
+            model,
+            optimizer,
+            scheduler,
+            train_set,
+            train_loader,
+            val_loader,
+            device,
+            log,
+            start_epoch,
+            started,
+            detector_config,
+            last_path,
+        )
+    except KeyboardInterrupt:
+        # Ctrl-C: the best epoch so far still becomes a servable folder.
+        if (out / "best.pt").is_file():
+            tqdm.write("interrupted: exporting the best epoch so far")
+            _export(config, out, detector_config, log, train_samples, val_samples)
+        raise
+    card = _export(config, out, detector_config, log, train_samples, val_samples)
+    return TrainResult(card, log)
+
+
+def _train_epochs(
+    config,
+    model,
+    optimizer,
+    scheduler,
+    train_set,
+    train_loader,
+    val_loader,
+    device,
+    log,
+    start_epoch,
+    started,
+    detector_config,
+    last_path,
+) -> None:
+    out = config.out
     for epoch in range(start_epoch, config.epochs):
+        if (
+            config.max_minutes is not None
+            and time.perf_counter() - started > config.max_minutes * 60
+        ):
+            tqdm.write(f"time budget of {config.max_minutes:g} min reached after {epoch} epochs")
+            break
         train_set.set_epoch(epoch)
         model.train()
         running = 0.0
@@ -337,6 +390,8 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
         )
         (out / "history.json").write_text(log.model_dump_json(indent=2))
 
+
+def _export(config, out, detector_config, log, train_samples, val_samples) -> ModelCard:
     best_state = torch.load(out / "best.pt", map_location="cpu", weights_only=True)
     final = SeamDetector(detector_config)
     final.load_state_dict(best_state["model"])
@@ -355,4 +410,4 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
         if config.task != "scd2"
         else (str(config.sle) if config.sle else "ground_truth"),
     )
-    return TrainResult(card, log)
+    return card

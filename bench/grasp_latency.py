@@ -1,0 +1,134 @@
+"""POST /v1/grasp with the shipped models: p50/p95 latency and requests/s with K clients.
+
+    .venv/bin/python bench/grasp_latency.py [--image PATH] [--runs 40] [--clients 4] [--threads 2]
+
+The image (default: the held-out simulated one in ``tests/data/sim/``, 640 × 640) is
+posted as PNG to a real uvicorn server on 127.0.0.1 with the default settings (the
+shipped ``models/``, SQLite in a temporary folder, ``SIS_ONNX_THREADS`` = ``--threads``).
+First one client in sequence (latency, and the server's own stage timings from the
+response), then ``--clients`` clients at once for ``--seconds`` (throughput). Also prints
+the stages of one in-process ``SeamPipeline.detect`` call. Nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import argparse
+import io
+import socket
+import statistics
+import tempfile
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_IMAGE = REPO / "tests" / "data" / "sim" / "tshirt-test-g00003-1-0.png"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def pct(samples: list[float]) -> tuple[float, float]:
+    q = statistics.quantiles(samples, n=20, method="inclusive")
+    return statistics.median(samples), q[18]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--image", type=Path, default=DEFAULT_IMAGE)
+    parser.add_argument("--runs", type=int, default=40)
+    parser.add_argument("--clients", type=int, default=4)
+    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
+    args = parser.parse_args()
+    for name in ("SIS_SLE_MODEL", "SIS_SCD1_MODEL", "SIS_SCD2_MODEL"):
+        os.environ.pop(name, None)
+
+    import httpx
+    import uvicorn
+
+    from service.api.app import create_app
+    from service.settings import Settings
+
+    image = np.asarray(Image.open(args.image).convert("RGB"))
+    buf = io.BytesIO()
+    Image.fromarray(image).save(buf, format="PNG")
+    png = buf.getvalue()
+    with tempfile.TemporaryDirectory() as tmp:
+        settings = Settings(data_dir=Path(tmp), onnx_threads=args.threads, port=free_port())
+        app = create_app(settings)
+        server = uvicorn.Server(
+            uvicorn.Config(app, host="127.0.0.1", port=settings.port, log_level="warning")
+        )
+        thread = threading.Thread(target=server.run, daemon=True)
+        thread.start()
+        url = f"http://127.0.0.1:{settings.port}"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                if httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
+                    break
+            except httpx.TransportError:
+                time.sleep(0.2)
+        ready = httpx.get(f"{url}/readyz").json()
+        print(f"image {args.image.name} {image.shape[1]}×{image.shape[0]}; readyz: {ready}")
+
+        def post(client: httpx.Client) -> tuple[float, dict]:
+            t0 = time.perf_counter()
+            r = client.post(f"{url}/v1/grasp", files={"image": ("x.png", png, "image/png")})
+            elapsed = (time.perf_counter() - t0) * 1000
+            if r.status_code != 200:
+                raise RuntimeError(f"/v1/grasp answered {r.status_code}: {r.text[:200]}")
+            return elapsed, r.json()["timing_ms"]
+
+        with httpx.Client(timeout=30) as client:
+            for _ in range(3):
+                post(client)
+            samples, stages = [], []
+            for _ in range(args.runs):
+                ms, timing = post(client)
+                samples.append(ms)
+                stages.append(timing)
+        p50, p95 = pct(samples)
+        print(
+            f"\n/v1/grasp, 1 client, {args.runs} runs: p50 {p50:.1f} ms, p95 {p95:.1f} ms (client side)"
+        )
+        for key in sorted({k for s in stages for k in s}):
+            values = [s[key] for s in stages if key in s]
+            print(f"  server {key:10s} p50 {statistics.median(values):7.1f} ms")
+
+        done = []
+        stop = time.monotonic() + args.seconds
+
+        def worker() -> None:
+            with httpx.Client(timeout=60) as client:
+                while time.monotonic() < stop:
+                    done.append(post(client)[0])
+
+        with ThreadPoolExecutor(args.clients) as pool:
+            started = time.perf_counter()
+            for f in [pool.submit(worker) for _ in range(args.clients)]:
+                f.result()
+            wall = time.perf_counter() - started
+        p50, p95 = pct(done)
+        print(
+            f"\n{args.clients} clients for {wall:.1f} s: {len(done) / wall:.1f} requests/s, "
+            f"p50 {p50:.0f} ms, p95 {p95:.0f} ms"
+        )
+        server.should_exit = True
+        thread.join(timeout=10)
+
+
+if __name__ == "__main__":
+    main()

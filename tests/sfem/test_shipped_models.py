@@ -1,0 +1,82 @@
+"""The detectors shipped in models/: intact files, loaded by default, working end to end."""
+
+from __future__ import annotations
+
+import hashlib
+import io
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from PIL import Image
+
+from service.api.app import create_app
+from service.settings import SHIPPED_MODELS_DIR, Settings
+from service.sfem.dense import DenseModelCard
+from service.sfem.dense_infer import DenseDetector
+from service.sfem.inference import SeamPipeline
+
+SHIPPED = ("sle_scd1", "scd2")
+DATA = Path(__file__).resolve().parents[1] / "data"
+SIM_IMAGE = DATA / "sim" / "tshirt-test-g00003-1-0.png"  # held-out sim garment (tests/data/sim)
+REAL_IMAGE = DATA / "real" / "sis-cover-table-crop.png"
+MAX_FILE_BYTES = 20 * 1024 * 1024
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@pytest.fixture
+def shipped_env(monkeypatch):
+    """The settings as a fresh install has them: no SIS_*_MODEL in the environment."""
+    for name in ("SIS_SLE_MODEL", "SIS_SCD1_MODEL", "SIS_SCD2_MODEL", "SIS_MODELS_DIR"):
+        monkeypatch.delenv(name, raising=False)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_every_shipped_file_matches_its_card(name):
+    folder = SHIPPED_MODELS_DIR / name
+    card = DenseModelCard.load(folder)
+    assert set(card.files_sha256) == {card.onnx_file, card.checkpoint_file}
+    for file, digest in card.files_sha256.items():
+        path = folder / file
+        assert path.stat().st_size <= MAX_FILE_BYTES, f"{path} is over 20 MB"
+        assert sha256(path) == digest, f"{path} differs from its card"
+    assert card.train_images >= 1000 and card.data_command and card.train_command
+    assert card.metrics.get("validation"), "the card must carry its validation figures"
+
+
+def test_the_defaults_load_the_shipped_models_sharing_one_network(shipped_env, tmp_path):
+    settings = Settings(data_dir=tmp_path)
+    pipeline = SeamPipeline.from_settings(settings)
+    sle, scd1, scd2 = (pipeline.models[k] for k in ("sle", "scd1", "scd2"))
+    assert isinstance(sle, DenseDetector) and sle.folder == SHIPPED_MODELS_DIR / "sle_scd1"
+    assert scd1 is sle  # one forward pass serves the SLE and SCD1 heads
+    assert isinstance(scd2, DenseDetector) and scd2.task == "scd2"
+
+
+def test_a_model_folder_given_by_setting_overrides_the_shipped_one(shipped_env, tmp_path):
+    with pytest.raises(Exception, match="model folder not found"):
+        SeamPipeline.from_settings(Settings(data_dir=tmp_path, scd2_model=str(tmp_path / "nope")))
+
+
+@pytest.mark.parametrize("image_path", [SIM_IMAGE, REAL_IMAGE], ids=["sim", "real"])
+def test_one_image_through_the_whole_pipeline(shipped_env, tmp_path, image_path):
+    image = np.asarray(Image.open(image_path).convert("RGB"))
+    buf = io.BytesIO()
+    Image.fromarray(image).save(buf, format="PNG")
+    with TestClient(create_app(Settings(data_dir=tmp_path))) as client:
+        assert client.get("/readyz").status_code == 200
+        seams = client.post("/v1/seams", files={"image": ("x.png", buf.getvalue(), "image/png")})
+        assert seams.status_code == 200, seams.text
+        body = seams.json()
+        assert body["segments"] and body["crossings"]
+        grasp = client.post("/v1/grasp", files={"image": ("x.png", buf.getvalue(), "image/png")})
+        assert grasp.status_code == 200, grasp.text
+        pair = grasp.json()
+        h, w = image.shape[:2]
+        for point in (pair["left"], pair["right"]):
+            assert 0 <= point["x"] < w and 0 <= point["y"] < h
+        assert pair["left"] != pair["right"]
