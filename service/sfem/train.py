@@ -319,9 +319,9 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
         # Ctrl-C: the best epoch so far still becomes a servable folder.
         if (out / "best.pt").is_file():
             tqdm.write("interrupted: exporting the best epoch so far")
-            _export(config, out, detector_config, log, train_samples, val_samples)
+            _export(config, out, detector_config, log, train_samples, val_samples, val_maps)
         raise
-    card = _export(config, out, detector_config, log, train_samples, val_samples)
+    card = _export(config, out, detector_config, log, train_samples, val_samples, val_maps)
     return TrainResult(card, log)
 
 
@@ -391,7 +391,9 @@ def _train_epochs(
         (out / "history.json").write_text(log.model_dump_json(indent=2))
 
 
-def _export(config, out, detector_config, log, train_samples, val_samples) -> ModelCard:
+def _export(
+    config, out, detector_config, log, train_samples, val_samples, val_maps=None
+) -> ModelCard:
     best_state = torch.load(out / "best.pt", map_location="cpu", weights_only=True)
     final = SeamDetector(detector_config)
     final.load_state_dict(best_state["model"])
@@ -410,4 +412,26 @@ def _export(config, out, detector_config, log, train_samples, val_samples) -> Mo
         if config.task != "scd2"
         else (str(config.sle) if config.sle else "ground_truth"),
     )
+    warn_if_silent(out, val_samples, config, val_maps)
     return card
+
+
+def warn_if_silent(
+    out: Path, val_samples: list, config: TrainConfig, maps: Path | None = None, images: int = 16
+) -> int:
+    """Warn when the exported model detects nothing on the first validation images."""
+    from service.sfem.data import source_image
+    from service.sfem.inference import Detector
+
+    detector = Detector(out, backend="onnx", threads=1)
+    found = sum(
+        len(detector.detect(source_image(s, config.task, maps))) for s in val_samples[:images]
+    )
+    if found == 0:
+        warnings.warn(
+            f"the trained {config.task} detects nothing on {min(images, len(val_samples))} "
+            f"validation images at its score threshold {detector.card.score_threshold}: "
+            "train longer or on more data before serving it",
+            stacklevel=2,
+        )
+    return found
