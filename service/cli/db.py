@@ -1,4 +1,11 @@
-"""``sis db``: schema migrations, trials files and the decision-matrix consistency check."""
+"""``sis db``: schema migrations, trials files and the decision-matrix consistency check.
+
+The commands that lose or change stored data say what they would do first: ``downgrade``
+lists the rows of the tables it would drop, ``import-trials`` into a store that already
+holds trials says how many it holds and that the decision matrix will change. They go on
+after a typed ``yes`` at a terminal, or with ``--yes``; without either (a script, CI) they
+change nothing and exit 1. A downgrade that removes no row needs no confirmation.
+"""
 
 from __future__ import annotations
 
@@ -18,6 +25,67 @@ def _engine(args):
     return make_engine(settings.resolved_database_url, schema=settings.database_schema)
 
 
+# What a person reads for each table a downgrade would drop.
+TABLE_WORDS = {
+    "trials": "trials",
+    "steps": "trial steps",
+    "garments": "registered garments",
+    "cell_backgrounds": "cell backgrounds",
+    "matrix_versions": "decision-matrix versions",
+    "matrix_sums": "decision-matrix sums",
+}
+
+
+def confirm(args, what: list[str], action: str) -> bool:
+    """True to go on: ``--yes``, or ``yes`` typed at a terminal; prints ``what`` first."""
+    for line in what:
+        print(line)
+    if args.yes:
+        return True
+    if sys.stdin is not None and sys.stdin.isatty():
+        try:
+            answer = input(f"{action}? Type yes to go on: ")
+        except EOFError:
+            answer = ""
+        if answer.strip().lower() == "yes":
+            return True
+    print(f"nothing changed: run again with --yes to {action.lower()}", file=sys.stderr)
+    return False
+
+
+def tables_at(revision: str) -> set[str] | None:
+    """The tables the schema has at ``revision`` (None when it cannot be told, e.g. ``-1``)."""
+    from sqlalchemy import create_engine, inspect
+    from sqlalchemy.pool import StaticPool
+
+    from service.db import migrate
+
+    if revision == "base":
+        return set()
+    scratch = create_engine("sqlite://", poolclass=StaticPool)
+    try:
+        migrate.upgrade(scratch, revision)
+        return set(inspect(scratch).get_table_names()) - {"alembic_version"}
+    except Exception:
+        return None
+    finally:
+        scratch.dispose()
+
+
+def rows_lost(engine, revision: str) -> tuple[dict[str, int], bool]:
+    """Rows of the tables a downgrade to ``revision`` drops; and whether that is known exactly."""
+    from sqlalchemy import inspect, text
+
+    present = set(inspect(engine).get_table_names()) - {"alembic_version"}
+    kept = tables_at(revision)
+    dropped = present if kept is None else present - kept
+    counts = {}
+    with engine.connect() as connection:
+        for table in sorted(dropped):
+            counts[table] = connection.execute(text(f'SELECT count(*) FROM "{table}"')).scalar_one()
+    return counts, kept is not None
+
+
 def upgrade(args) -> int:
     from service.db import migrate
 
@@ -31,6 +99,17 @@ def downgrade(args) -> int:
     from service.db import migrate
 
     engine = _engine(args)
+    before = migrate.current_revision(engine)
+    counts, exact = rows_lost(engine, args.revision)
+    if any(counts.values()):
+        url = engine.url.render_as_string(hide_password=True)
+        what = [f"downgrading {url} from {before} to {args.revision} removes:"]
+        what += [f"  {n} {TABLE_WORDS.get(t, t)} (table {t})" for t, n in counts.items() if n]
+        if not exact:
+            what.append("  (the tables of every revision above it: counted here are all tables)")
+        what.append("Export what you need first: sis db export-trials FILE.")
+        if not confirm(args, what, f"Downgrade to {args.revision}"):
+            return 1
     migrate.downgrade(engine, args.revision)
     print(f"database at revision {migrate.current_revision(engine)}")
     return 0
@@ -110,6 +189,20 @@ def import_trials(args) -> int:
     engine = _engine(args)
     migrate.upgrade(engine)
     with Session(engine) as session:
+        from sqlalchemy import func, select
+
+        from service.db.models import Trial
+
+        held = session.scalar(select(func.count()).select_from(Trial))
+    if held:
+        what = [
+            f"the store already holds {held} trial(s); importing {len(content.trials)} closed "
+            "trial(s) adds those not yet present and changes the decision matrix (U, and "
+            "U_init for human trials)"
+        ]
+        if not confirm(args, what, "Import into this store"):
+            return 1
+    with Session(engine) as session:
         try:
             imported, present = do_import(session, content)
         except TrialsFileError as exc:
@@ -133,30 +226,47 @@ def register(sub: argparse._SubParsersAction) -> None:
             "revision",
             nargs="?" if default else None,
             default=default,
-            help="e.g. head, base, 0001",
+            help="e.g. head, base, 0001" + (f" (default: {default})" if default else ""),
         )
+        if name == "downgrade":
+            p.add_argument(
+                "--yes",
+                action="store_true",
+                help="remove the rows it lists without asking (default: ask, or stop without a terminal)",
+            )
         add_database_flags(p)
         p.set_defaults(handler=handler)
     p = db_sub.add_parser("current", help="print the current and the head revision")
     add_database_flags(p)
     p.set_defaults(handler=current)
     p = db_sub.add_parser("export-trials", help="write closed trials to a sis-trials JSON file")
-    p.add_argument("file", type=Path)
+    p.add_argument("file", type=Path, help="the file to write")
     p.add_argument(
-        "--source", choices=["human", "robot"], help="human: the demonstrations (U_init)"
+        "--source",
+        choices=["human", "robot"],
+        help="human: the demonstrations (U_init); robot: the robot's trials (default: both)",
     )
-    p.add_argument("--cell")
+    p.add_argument("--cell", help="only this cell's trials (default: every cell)")
     add_database_flags(p)
     p.set_defaults(handler=export_trials)
     p = db_sub.add_parser(
         "import-trials", help="import a sis-trials file (all or nothing; a re-import adds nothing)"
     )
-    p.add_argument("file", type=Path)
+    p.add_argument("file", type=Path, help="a sis-trials file written by export-trials")
+    p.add_argument(
+        "--yes",
+        action="store_true",
+        help="import into a store that already holds trials without asking (default: ask)",
+    )
     add_database_flags(p)
     p.set_defaults(handler=import_trials)
     p = db_sub.add_parser(
         "verify-matrix", help="compare the running sums with a full recomputation"
     )
-    p.add_argument("--repair", action="store_true", help="rebuild the sums when they differ")
+    p.add_argument(
+        "--repair",
+        action="store_true",
+        help="rebuild the sums when they differ (default: report only)",
+    )
     add_database_flags(p)
     p.set_defaults(handler=verify_matrix)
