@@ -5,7 +5,8 @@
 down, release) and Randomize (Sec. V-A-2) on whatever devices it was built with: DENSO
 arms streamed by ``ThreadedExecutor``, or the simulated cell, whose world executes
 trajectories itself. Every trajectory passes ``check_plan`` and a start check before the
-executor sees it, and runs in short chunks with a force-abort check before each one. A
+executor sees it, and the wrist forces are checked before every controller cycle of it
+(the executor's guard), so that the arms stop within one cycle of the force limit. A
 primitive never raises: it answers a ``StepOutcome`` whose ``outcome`` is one of the
 step outcomes of the service's API (``ok``, ``grasp_failure``, ``motion_failure``,
 ``release_failure``), so that the episode loop can record it.
@@ -23,7 +24,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 from robot_client.calibration import Calibration
-from robot_client.devices import Arm, Camera, ForceTorqueSensor, Gripper
+from robot_client.devices import Arm, Camera, Device, ForceTorqueSensor, Gripper, Guard
 from robot_client.motion import (
     ApproachParams,
     DualArmTrajectory,
@@ -62,41 +63,64 @@ class DualArmExecutor(Protocol):
     """Something that moves both tool points along a trajectory sampled at its cycle.
 
     ``traj`` starts where the tool points are; ``execute`` reaches the following samples
-    one per cycle ``traj.dt`` and returns when the last one is reached.
+    one per cycle ``traj.dt`` and returns when the last one is reached. ``guard``, when
+    given, is called before every cycle; what it raises stops the trajectory there and
+    is raised by ``execute``.
     """
 
-    def execute(self, traj: DualArmTrajectory) -> None: ...
+    def execute(self, traj: DualArmTrajectory, guard: Guard | None = None) -> None: ...
 
 
 class MotionError(RuntimeError):
     """An arm failed while executing a trajectory."""
 
 
+class _Stopped(Exception):
+    """The other arm's stream failed or its guard refused: this one stops too."""
+
+
 class ThreadedExecutor:
     """Streams both real arms at the same time, one thread per arm.
 
-    Each arm's ``stream`` blocks for the chunk at the controller cycle (slave mode on an
-    RC8), so the two threads run side by side and the arms stay in step chunk by chunk.
-    When one arm fails the other is halted, and the error is raised once both stopped.
+    Each arm's ``stream`` blocks at the controller cycle (slave mode on an RC8), so the two
+    threads run side by side. Each calls the guard before each of its points: a guard that
+    refuses stops both arms before their next point, and its exception is raised as it is.
+    When one arm fails the other is halted, and the failure is raised once both stopped.
     """
 
     def __init__(self, left: Arm, right: Arm) -> None:
         self.left, self.right = left, right
 
-    def execute(self, traj: DualArmTrajectory) -> None:
+    def execute(self, traj: DualArmTrajectory, guard: Guard | None = None) -> None:
         for arm in (self.left, self.right):
             if not np.isclose(arm.cycle_s, traj.dt):
                 raise UnsafePlan(
                     f"{arm.name} streams at {arm.cycle_s * 1000:.1f} ms, the plan at {traj.dt * 1000:.1f} ms"
                 )
         errors: dict[str, BaseException] = {}
+        refusals: list[BaseException] = []
+        stop = threading.Event()
+
+        def checked() -> None:
+            if stop.is_set():
+                raise _Stopped()
+            if guard is None:
+                return
+            try:
+                guard()
+            except BaseException as exc:
+                refusals.append(exc)
+                stop.set()
+                raise
 
         def run(arm: Arm, positions: np.ndarray, other: Arm) -> None:
             try:
-                arm.stream(positions)
+                arm.stream(positions, checked)
             except BaseException as exc:
                 errors[arm.name] = exc
-                _halt_quietly(other)
+                if not stop.is_set():
+                    stop.set()
+                    _halt_quietly(other)
 
         if len(traj) < 2:
             return
@@ -112,6 +136,8 @@ class ThreadedExecutor:
             thread.start()
         for thread in threads:
             thread.join()
+        if refusals:
+            raise refusals[0]
         if errors:
             name, exc = next(iter(errors.items()))
             raise MotionError(f"{name} failed while streaming: {exc}") from exc
@@ -156,9 +182,9 @@ class Cell:
         bias_hold_s: float = 0.3,
         ground_truth: Callable[[], dict] | None = None,
         flat_image: Callable[[], np.ndarray] | None = None,
+        empty_table: Callable[[], np.ndarray] | None = None,
         settle: Callable[[float], object] | None = None,
         name: str = "cell",
-        force_check_cycles: int = 12,
     ) -> None:
         self.left_arm, self.right_arm = left_arm, right_arm
         self.left_gripper, self.right_gripper = left_gripper, right_gripper
@@ -176,9 +202,9 @@ class Cell:
         self.bias_hold_s = bias_hold_s
         self.ground_truth = ground_truth
         self.flat_image = flat_image
+        self.empty_table = empty_table
         self.settle = settle
         self.name = name
-        self.force_check_cycles = max(1, int(force_check_cycles))
         if not np.isclose(left_arm.cycle_s, right_arm.cycle_s):
             raise ValueError(
                 f"both arms must stream at one cycle, got {left_arm.cycle_s} and {right_arm.cycle_s} s"
@@ -186,19 +212,31 @@ class Cell:
         self.dt = float(left_arm.cycle_s)
 
     # --- lifecycle -------------------------------------------------------------------
+    @property
+    def devices(self) -> list[Device]:
+        """Every device, in the order they are connected (and closed in reverse)."""
+        return [
+            self.left_arm,
+            self.right_arm,
+            self.left_gripper,
+            self.right_gripper,
+            self.left_ft,
+            self.right_ft,
+            self.camera,
+        ]
+
+    @property
+    def is_connected(self) -> bool:
+        return all(device.is_connected for device in self.devices)
+
     def connect(self) -> None:
-        """Connect the arms, start and zero the wrist sensors, open the grippers, go home."""
-        for arm in (self.left_arm, self.right_arm):
-            arm.connect()
-        # Networked grippers hold a session; the ``Gripper`` protocol itself has none.
-        for gripper in (self.left_gripper, self.right_gripper):
-            if hasattr(gripper, "connect"):
-                gripper.connect()
+        """Connect every device, zero the wrist sensors, open the grippers, go home."""
+        for device in self.devices:
+            device.connect()
         for ft in (self.left_ft, self.right_ft):
-            ft.start()
             ft.bias()
-        self.left_gripper.open()
-        self.right_gripper.open()
+        self.left_gripper.release()
+        self.right_gripper.release()
         self.move(
             plan_move(
                 *self._positions(),
@@ -210,21 +248,12 @@ class Cell:
         )
 
     def close(self) -> None:
-        """Stop the sensors and release every device; each is released even if one fails."""
-        steps = [ft.stop for ft in (self.left_ft, self.right_ft)]
-        steps += [arm.close for arm in (self.left_arm, self.right_arm)]
-        steps += [
-            g.disconnect
-            for g in (self.left_gripper, self.right_gripper)
-            if hasattr(g, "disconnect")
-        ]
-        if hasattr(self.camera, "close"):
-            steps.append(self.camera.close)
-        for step in steps:
+        """Close every device, in reverse order; each is closed even if one fails."""
+        for device in reversed(self.devices):
             try:
-                step()
+                device.close()
             except Exception as exc:
-                log.warning("%s: closing failed: %s", self.name, exc)
+                log.warning("%s: closing %s failed: %s", self.name, device.name, exc)
 
     def __enter__(self) -> Cell:
         self.connect()
@@ -245,29 +274,22 @@ class Cell:
         check_force(self.right_ft.name, self.right_ft.read(), self.limits)
 
     def move(self, traj: DualArmTrajectory) -> None:
-        """Check ``traj`` whole, then run it in chunks, checking the wrist forces before each.
+        """Check ``traj`` whole, then run it with the wrist forces checked before every cycle.
 
         Raises ``UnsafePlan`` (``ForceAbort`` for the force) before the arms receive the
-        refused part; the arms are halted when a force abort or a device error stops a move.
+        refused part: a plan before any of it, a force before the next cycle; the arms are
+        halted when a force abort or a device error stops a move.
         """
         check_plan(traj, self.limits)
         left, right = self._positions()
         check_start(self.left_arm.name, left, traj.left[0], self.limits)
         check_start(self.right_arm.name, right, traj.right[0], self.limits)
-        # Each chunk starts with the sample the previous one ended on (where the arms are).
-        step = self.force_check_cycles
-        for start in range(0, len(traj) - 1, step):
-            chunk = DualArmTrajectory(
-                dt=traj.dt,
-                left=traj.left[start : start + step + 1],
-                right=traj.right[start : start + step + 1],
-            )
-            try:
-                self.check_forces()
-                self.executor.execute(chunk)
-            except BaseException:
-                self.halt()
-                raise
+        try:
+            self.check_forces()
+            self.executor.execute(traj, self.check_forces)
+        except BaseException:
+            self.halt()
+            raise
 
     def halt(self) -> None:
         _halt_quietly(self.left_arm)
@@ -342,7 +364,7 @@ class Cell:
             self._phase(
                 "grasp_failure",
                 "grasp",
-                lambda: self._require(gripper.close(), f"{gripper.name} closed on nothing"),
+                lambda: self._require(gripper.grip(), f"{gripper.name} closed on nothing"),
             )
             self._phase(
                 "motion_failure",
@@ -372,13 +394,13 @@ class Cell:
             raise RuntimeError(message)
 
     def _approach(self, left_t: np.ndarray, right_t: np.ndarray) -> None:
-        self.left_gripper.open()
-        self.right_gripper.open()
+        self.left_gripper.release()
+        self.right_gripper.release()
         self.move(plan_approach(*self._positions(), left_t, right_t, self.approach, self.dt))
 
     def _grasp_both(self) -> None:
-        held_left = self.left_gripper.close()
-        held_right = self.right_gripper.close()
+        held_left = self.left_gripper.grip()
+        held_right = self.right_gripper.grip()
         empty = [
             g.name
             for g, held in ((self.left_gripper, held_left), (self.right_gripper, held_right))
@@ -428,14 +450,14 @@ class Cell:
                     right=np.stack([right, decision.right]),
                 )
                 check_plan(step, self.limits)
-                self.executor.execute(step)
+                self.executor.execute(step, self.check_forces)
                 left, right = decision.left, decision.right
             if decision.done:
                 return decision
             elapsed += self.dt
 
     def _open(self, gripper: Gripper) -> None:
-        gripper.open()
+        gripper.release()
         self._require(
             not gripper.is_holding(), f"{gripper.name} still holds the garment after opening"
         )
@@ -468,7 +490,7 @@ class Cell:
         self.halt()
         for gripper in (self.left_gripper, self.right_gripper):
             try:
-                gripper.open()
+                gripper.release()
             except Exception as exc:
                 log.warning("%s: opening %s failed: %s", self.name, gripper.name, exc)
         try:

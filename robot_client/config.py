@@ -107,7 +107,6 @@ class CellConfig(BaseModel):
         description="Where the stretch and fling start (the grippers' midpoint); None: where lifted",
     )
     bias_hold_s: float = Field(0.3, ge=0, description="Hold before zeroing the wrist sensors")
-    force_check_cycles: int = Field(12, ge=1, description="Cycles between force-abort checks")
     denso: DensoBackend | None = None
     sim: SimBackend | None = None
 
@@ -202,7 +201,6 @@ def _cell(config: CellConfig, devices: dict[str, Any], **extra: Any) -> Cell:
         "fling_start_xy": config.fling_start_xy,
         "bias_hold_s": config.bias_hold_s,
         "name": config.name,
-        "force_check_cycles": config.force_check_cycles,
     }
     # A backend may fill what the file leaves open (the sim knows its table).
     options.update({k: v for k, v in extra.items() if options.get(k) is None})
@@ -304,6 +302,7 @@ def _build_sim(config: CellConfig) -> Cell:
         devices,
         ground_truth=sim.ground_truth,
         flat_image=sim.flat_image,
+        empty_table=sim.empty_table_image,
         settle=sim.world.settle,
         # the world's own choices: release over the table centre, stretch behind it
         randomize_release_xy=tuple(centre.tolist()),

@@ -8,10 +8,11 @@ trial stops early once the garment is flattened (ncov reaches ``flattened_ncov``
 service pads the remaining steps, Sec. V-B-2) or after a failure (such a trial is not
 counted by the decision matrix), and is closed. Writes go through the outbox, so a
 service that goes away only delays them; calls whose answer the loop needs (grasp,
-coverage) wait for the service to come back, up to ``service_wait_s``. Only when the
-service has no detector (503) does a cell that knows its ground-truth seams (the
-simulated cell) send them as ``candidates``, and the trial's policy then says
-``+gt-seams``.
+coverage) wait for the service to come back, up to ``service_wait_s``, at the pace of its
+``Retry-After`` when it gives one. Only when the service answers that it has no detector
+(the ``detector-not-available`` problem, not any 503: with its database down the loop
+waits) does a cell that knows its ground-truth seams (the simulated cell) send them as
+``candidates``, and the trial's policy then says ``+gt-seams``.
 """
 
 from __future__ import annotations
@@ -72,7 +73,11 @@ def api_candidates(ground_truth: dict) -> dict:
 
 
 class EpisodeCell(Protocol):
-    """What the loop needs from a cell (``robot_client.cell.Cell`` provides it)."""
+    """What the loop needs from a cell (``robot_client.cell.Cell`` provides it).
+
+    A cell may also have ``empty_table``, a callable giving its table without the garment
+    (the simulated cell's), which the loop posts as the cell's background at start.
+    """
 
     name: str
     ground_truth: Callable[[], dict] | None  # the simulated cell's seams, in image pixels
@@ -124,15 +129,24 @@ class EpisodeRunner:
         self.service_wait_s = service_wait_s
         self.poll_s = poll_s
         self.use_ground_truth = False
+        self._retry_after: float | None = None  # the last Retry-After of a failed flush
 
     # --- the service, waited for ---------------------------------------------------
     def _flush(self) -> bool:
+        self._retry_after = None
         if not len(self.outbox):
             return True
         result = self.outbox.flush(self.client)
         for reason in result.rejected:
             log.error("the service refused a stored write: %s", reason)
+        self._retry_after = result.retry_after
         return result.complete
+
+    def _pause_s(self, retry_after: float | None) -> float:
+        """The poll interval, or the service's Retry-After (capped as the client caps it)."""
+        if retry_after is None:
+            return self.poll_s
+        return max(self.poll_s, min(retry_after, self.client.max_retry_after_s))
 
     def _wait_for(self, what: str, call: Callable[[], T]) -> T:
         """``call`` once the service answers; the outbox is replayed first, in order."""
@@ -141,14 +155,16 @@ class EpisodeRunner:
             try:
                 if self._flush():
                     return call()
+                pause = self._pause_s(self._retry_after)
             except ServiceUnreachable as exc:
-                log.warning("%s: service unreachable (%s)", what, exc)
+                log.warning("%s: service unavailable (%s)", what, exc)
+                pause = self._pause_s(exc.retry_after)
             if time.monotonic() >= deadline:
                 raise EpisodeError(
                     f"{what}: the service at {self.client.base_url} did not answer for "
                     f"{self.service_wait_s:.0f} s; {len(self.outbox)} writes wait in {self.outbox.path}"
                 )
-            time.sleep(self.poll_s)
+            time.sleep(min(pause, max(0.0, deadline - time.monotonic()) + self.poll_s))
 
     def _coverage(self, image: np.ndarray) -> Coverage:
         coverage = self._wait_for(
@@ -305,6 +321,24 @@ class EpisodeRunner:
         if not self._flush():
             log.warning("%d writes wait in the outbox %s", len(self.outbox), self.outbox.path)
 
+    def ensure_background(self) -> bool:
+        """Post the cell's empty-table image as its segmentation background, if it has one.
+
+        A real cell's background is captured by the operator with the table cleared; the
+        simulated cell renders its table without the garment and posts it itself, so that
+        the service's garment masks (and ncov) use the reference path. True if posted.
+        """
+        empty_table = getattr(self.cell, "empty_table", None)
+        if empty_table is None:
+            return False
+        image = empty_table()
+        self._wait_for(
+            "posting the cell's background",
+            lambda: self.client.set_background(self.cell.name, image),
+        )
+        log.info("posted the empty table as the background of cell %s", self.cell.name)
+        return True
+
     def ensure_garment(self) -> str:
         """The garment id for ncov: the given one, or the cell's flattened garment registered.
 
@@ -329,6 +363,7 @@ class EpisodeRunner:
 
     def run(self, trials: int) -> list[TrialResult]:
         """``trials`` trials with a progress bar; at the end the outbox is delivered."""
+        self.ensure_background()  # first: the garment's goal mask then uses it too
         self.ensure_garment()
         results = []
         with tqdm(range(trials), desc="trials", unit="trial") as bar:

@@ -2,52 +2,144 @@
 
 One ``ServiceClient`` per run: it sends the camera image (PNG) to ``POST /v1/grasp`` and
 ``POST /v1/coverage``, or ground-truth candidates as the JSON body of ``/v1/grasp``, and
-writes trials, steps and closes. It adds the ``X-API-Key`` header, applies per-request
-timeouts, and retries with exponential backoff after a transport error or a 5xx: every
-call is safe to repeat, since the service's writes are idempotent (a client-chosen trial
-id, the same step index and body, a close). Errors come out typed: ``ServiceUnreachable`` (try later: the outbox
-keeps the write), ``NoDetector`` (503 from ``/v1/grasp``), ``ServiceRejected`` (a 4xx
-with the problem's detail: retrying the same request would not help).
+writes trials, steps and closes. It adds the ``X-API-Key`` header and applies per-request
+timeouts.
+
+Errors follow one contract, read from the problem+json ``type`` of the answer (its last
+path segment, as ``service.api.problems`` writes it), never from the status alone:
+
+- transient (``TRANSIENT_PROBLEMS``: the database or the data folder unavailable, the
+  connection pool busy, a write that raced another on the same record), a transport
+  error, a 408 or 429, and any other 5xx: retried (tenacity) with full-jitter exponential
+  backoff, or after the answer's ``Retry-After`` (capped, plus jitter) when it has one;
+  after the retries ``ServiceUnreachable``, whose ``retry_after`` says when to try again
+  (the outbox keeps a write);
+- ``detector-not-available``: ``NoDetector`` at once (only this one: a 503 of another type
+  is not a missing detector);
+- anything else (a 4xx, ``segmentation-not-available``): ``ServiceRejected`` at once, with
+  the problem's detail: the same request again would get the same answer.
+
+Every call is safe to repeat, since the service's writes are idempotent (a client-chosen
+trial id, the same step index and body, a close).
 """
 
 from __future__ import annotations
 
 import io
+import random
 import time
 import uuid
+from collections.abc import Callable
+from datetime import UTC, datetime
+from email.utils import parsedate_to_datetime
 from typing import Any, Literal, TypeVar
+from urllib.parse import quote
 
 import httpx
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from tenacity import (
+    RetryCallState,
+    Retrying,
+    retry_if_exception_type,
+    stop_after_attempt,
+    wait_random_exponential,
+)
 
 Outcome = Literal["ok", "grasp_failure", "motion_failure", "release_failure"]
 
 
 M = TypeVar("M", bound=BaseModel)
 
+# Problem types (the last segment of the problem's ``type`` URI) that a later attempt of
+# the same request may get past: nothing was stored, and the service says "retry".
+TRANSIENT_PROBLEMS = frozenset(
+    {
+        "database-unavailable",
+        "storage-unavailable",
+        "service-busy",
+        "write-conflict",
+        "request-timeout",
+    }
+)
+NO_DETECTOR_PROBLEM = "detector-not-available"
+# 5xx problem types that say the service is set up without something: retrying won't help.
+PERMANENT_5XX_PROBLEMS = frozenset({NO_DETECTOR_PROBLEM, "segmentation-not-available"})
+
 
 class ServiceError(RuntimeError):
-    """Base of the client's errors; ``status`` is the HTTP status when there was one."""
+    """Base of the client's errors; ``status`` is the HTTP status when there was one,
+    ``problem_type`` the problem's type (its last path segment), ``retry_after`` the
+    seconds the service asked to wait before trying again."""
 
     def __init__(
-        self, message: str, status: int | None = None, problem: dict | None = None
+        self,
+        message: str,
+        status: int | None = None,
+        problem: dict | None = None,
+        retry_after: float | None = None,
     ) -> None:
         super().__init__(message)
         self.status = status
         self.problem = problem or {}
+        self.problem_type = problem_type(self.problem)
+        self.retry_after = retry_after
 
 
 class ServiceUnreachable(ServiceError):
-    """No usable answer (connection refused, timeout, 5xx) after the retries."""
+    """No usable answer after the retries: no connection, a timeout, or a transient problem
+    (the service's database or storage unavailable, busy, a write race). Try again later."""
 
 
 class ServiceRejected(ServiceError):
-    """The service refused the request (4xx); the message carries its problem detail."""
+    """The service refused the request for good; the message carries its problem detail."""
 
 
 class NoDetector(ServiceError):
-    """``POST /v1/grasp`` answered 503: the service has no seam detector loaded."""
+    """The service answered ``detector-not-available``: it has no seam detector loaded."""
+
+
+def problem_type(problem: dict) -> str | None:
+    """The last path segment of a problem's ``type`` (None for none or ``about:blank``)."""
+    kind = problem.get("type")
+    if not isinstance(kind, str) or not kind or kind == "about:blank":
+        return None
+    return kind.rstrip("/").rsplit("/", 1)[-1]
+
+
+def retry_after_s(response: httpx.Response) -> float | None:
+    """The ``Retry-After`` header in seconds (delay-seconds or an HTTP date), if usable."""
+    value = response.headers.get("retry-after")
+    if value is None:
+        return None
+    value = value.strip()
+    if value.isdigit():
+        return float(value)
+    try:
+        when = parsedate_to_datetime(value)
+    except (TypeError, ValueError):
+        return None
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=UTC)
+    return max(0.0, (when - datetime.now(UTC)).total_seconds())
+
+
+def classify(method: str, path: str, response: httpx.Response) -> ServiceError:
+    """The error a non-2xx answer means under the contract of the module docstring."""
+    problem = _problem(response)
+    detail = problem.get("detail") or problem.get("title") or response.text[:200]
+    message = f"{method} {path} answered {response.status_code}: {detail}"
+    status, kind, wait = response.status_code, problem_type(problem), retry_after_s(response)
+    if kind == NO_DETECTOR_PROBLEM:
+        return NoDetector(message, status, problem, wait)
+    transient = (
+        kind in TRANSIENT_PROBLEMS
+        or status in (408, 429)
+        or (status >= 500 and kind not in PERMANENT_5XX_PROBLEMS)
+    )
+    if transient:
+        return ServiceUnreachable(message, status, problem, wait)
+    return ServiceRejected(message, status, problem, wait)
 
 
 class PixelPoint(BaseModel):
@@ -149,13 +241,18 @@ class ServiceClient:
         retries: int = 3,
         backoff_s: float = 0.5,
         max_backoff_s: float = 8.0,
+        max_retry_after_s: float = 60.0,
         transport: httpx.BaseTransport | None = None,
+        sleep: Callable[[float], None] = time.sleep,
     ) -> None:
         headers = {"X-API-Key": api_key} if api_key else {}
         self.base_url = base_url.rstrip("/")
         self.retries = max(0, int(retries))
         self.backoff_s = backoff_s
         self.max_backoff_s = max_backoff_s
+        self.max_retry_after_s = max_retry_after_s
+        self._sleep = sleep
+        self._backoff = wait_random_exponential(multiplier=backoff_s, max=max_backoff_s)
         self._http = httpx.Client(
             base_url=self.base_url,
             headers=headers,
@@ -173,32 +270,55 @@ class ServiceClient:
         self.close()
 
     # --- transport -------------------------------------------------------------------
+    def wait_s(self, error: ServiceError, attempt: int = 1) -> float:
+        """How long to wait before trying again after ``error`` (the ``attempt``-th failure):
+        its ``Retry-After`` (at most ``max_retry_after_s``) plus up to ``backoff_s`` of
+        jitter, or else full-jitter exponential backoff."""
+        if error.retry_after is not None:
+            return min(error.retry_after, self.max_retry_after_s) + random.uniform(
+                0.0, self.backoff_s
+            )
+        state = RetryCallState(None, None, (), {})
+        state.attempt_number = attempt
+        return self._backoff(state)
+
+    def _wait(self, state: RetryCallState) -> float:
+        error = state.outcome.exception() if state.outcome is not None else None
+        if isinstance(error, ServiceError):
+            return self.wait_s(error, state.attempt_number)
+        return self._backoff(state)
+
     def _request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
         """One request with retries; returns a 2xx response or raises a ``ServiceError``.
 
         Every call of this client is safe to repeat (reads, and the service's idempotent
-        writes), so transport errors and 5xx answers are retried with backoff.
+        writes), so transport errors and transient problems are retried (module docstring).
         """
-        last = ""
-        for attempt in range(self.retries + 1):
-            if attempt:
-                time.sleep(min(self.max_backoff_s, self.backoff_s * 2 ** (attempt - 1)))
-            try:
-                response = self._http.request(method, path, **kwargs)
-            except httpx.TransportError as exc:
-                last = f"{method} {path} to {self.base_url} failed: {type(exc).__name__}: {exc}"
-                continue
-            if response.is_success:
-                return response
-            problem = _problem(response)
-            detail = problem.get("detail") or problem.get("title") or response.text[:200]
-            message = f"{method} {path} answered {response.status_code}: {detail}"
-            if response.status_code == 503 and path == "/v1/grasp":
-                raise NoDetector(message, 503, problem)
-            if response.status_code < 500:
-                raise ServiceRejected(message, response.status_code, problem)
-            last = message
-        raise ServiceUnreachable(f"{last} (after {self.retries + 1} attempts)")
+        retrying = Retrying(
+            stop=stop_after_attempt(self.retries + 1),
+            wait=self._wait,
+            retry=retry_if_exception_type(ServiceUnreachable),
+            sleep=self._sleep,
+            reraise=True,
+        )
+        try:
+            return retrying(self._attempt, method, path, **kwargs)
+        except ServiceUnreachable as exc:
+            attempts = retrying.statistics.get("attempt_number", self.retries + 1)
+            raise ServiceUnreachable(
+                f"{exc} (after {attempts} attempts)", exc.status, exc.problem, exc.retry_after
+            ) from exc
+
+    def _attempt(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+        try:
+            response = self._http.request(method, path, **kwargs)
+        except httpx.TransportError as exc:
+            raise ServiceUnreachable(
+                f"{method} {path} to {self.base_url} failed: {type(exc).__name__}: {exc}"
+            ) from exc
+        if response.is_success:
+            return response
+        raise classify(method, path, response)
 
     # --- perception and decision -----------------------------------------------------
     def grasp(
@@ -208,7 +328,8 @@ class ServiceClient:
         cell: str | None = None,
         garment_id: str | None = None,
     ) -> GraspDecision:
-        """``POST /v1/grasp`` with the image; raises ``NoDetector`` on 503."""
+        """``POST /v1/grasp`` with the image; raises ``NoDetector`` when the service has no
+        detector (``detector-not-available``), and only then."""
         form = {
             k: v for k, v in (("policy", policy), ("cell", cell), ("garment_id", garment_id)) if v
         }
@@ -256,6 +377,15 @@ class ServiceClient:
         files = {"flat_image": ("flat.png", encode_png(flat_image), "image/png")}
         data = {"name": name, "category": category, **({"cell": cell} if cell else {})}
         return _answer(Created, self._request("POST", "/v1/garments", data=data, files=files)).id
+
+    def set_background(self, cell: str, image: np.ndarray | bytes) -> dict:
+        """``POST /v1/cells/{cell}/background`` with the cell's empty table (same camera and
+        resolution as its captures); replaces an earlier one. Returns the stored record."""
+        files = {"image": ("background.png", encode_png(image), "image/png")}
+        response = self._request(
+            "POST", f"/v1/cells/{quote(cell, safe='')}/background", files=files
+        )
+        return response.json()
 
     # --- trials ----------------------------------------------------------------------
     def create_trial(self, body: TrialCreate) -> str:

@@ -12,14 +12,14 @@ under it; the F/T sensors read the constraint force at the grasped vertex.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from robot_client.calibration import Calibration, fit_homography
 from robot_client.devices import Wrench
-from robot_client.motion import DualArmTrajectory, plan_move
+from robot_client.motion import DualArmTrajectory
 from robot_client.sim.engine import PbdParams
 from robot_client.sim.garments import GarmentKind, GarmentSpec
 from robot_client.sim.world import Side, SimWorld, SimWorldConfig
@@ -53,6 +53,10 @@ class SimArm:
         self.cycle_s = world.config.cycle_s
         self.connected = False
 
+    @property
+    def is_connected(self) -> bool:
+        return self.connected
+
     def connect(self) -> None:
         self.connected = True
 
@@ -70,26 +74,16 @@ class SimArm:
         other = "right" if self.side == "left" else "left"
         return self.world.grippers[other].position.copy()
 
-    def move_to(self, position: np.ndarray, speed: float) -> None:
-        self._require_connected()
-        goal = np.asarray(position, dtype=float)
-        here, other = self.tool_position(), self._other()
-        traj = plan_move(here, other, goal, other, speed, self.cycle_s)
-        self.world.execute(traj if self.side == "left" else _swap(traj))
-
-    def stream(self, positions: np.ndarray) -> None:
+    def stream(self, positions: np.ndarray, guard=None) -> None:
         self._require_connected()
         path = np.asarray(positions, dtype=float)
         if path.ndim != 2 or path.shape[1] != 3 or not len(path):
             raise ValueError(f"a streamed path must be (N, 3) with N >= 1, got {path.shape}")
-        self.world.execute(DualArmTrajectory.one_arm(self.side, path, self._other(), self.cycle_s))
+        traj = DualArmTrajectory.one_arm(self.side, path, self._other(), self.cycle_s)
+        self.world.execute(traj, guard)
 
     def halt(self) -> None:
         """A simulated arm stops between calls: nothing is in motion to stop."""
-
-
-def _swap(traj: DualArmTrajectory) -> DualArmTrajectory:
-    return DualArmTrajectory(dt=traj.dt, left=traj.right, right=traj.left)
 
 
 class SimGripper:
@@ -101,10 +95,19 @@ class SimGripper:
         self.name = f"sim-{side}-gripper"
         self.last_grasp = None
 
-    def open(self) -> None:
+    # The simulated hand holds no session: it is ready from construction on.
+    is_connected = True
+
+    def connect(self) -> None:
+        """Nothing to open."""
+
+    def close(self) -> None:
+        """Nothing to release (the fingers stay as they are)."""
+
+    def release(self) -> None:
         self.world.release(self.side)
 
-    def close(self) -> bool:
+    def grip(self) -> bool:
         if self.world.holding(self.side):
             return True
         self.last_grasp = self.world.grasp(self.side)
@@ -124,10 +127,14 @@ class SimForceTorqueSensor:
         self._bias = np.zeros(3)
         self._running = False
 
-    def start(self) -> None:
+    @property
+    def is_connected(self) -> bool:
+        return self._running
+
+    def connect(self) -> None:
         self._running = True
 
-    def stop(self) -> None:
+    def close(self) -> None:
         self._running = False
 
     def bias(self) -> None:
@@ -135,7 +142,7 @@ class SimForceTorqueSensor:
 
     def read(self) -> Wrench:
         if not self._running:
-            raise RuntimeError(f"{self.name} is not streaming: call start() first")
+            raise RuntimeError(f"{self.name} is not streaming: call connect() first")
         f = self.world.grasp_force(self.side) - self._bias
         return Wrench(float(f[0]), float(f[1]), float(f[2]), 0.0, 0.0, 0.0, time.time())
 
@@ -160,10 +167,27 @@ class SimCamera:
         self.appearance = sample_appearance(world.mesh, np.random.default_rng(config.seed), centre)
         self.last_render = None
 
+    # A rendering camera holds no session: it is ready from construction on.
+    is_connected = True
+
+    def connect(self) -> None:
+        """Nothing to open."""
+
+    def close(self) -> None:
+        """Nothing to release."""
+
     def render(self, positions: np.ndarray):
         from robot_client.sim.render import render_scene
 
         return render_scene(self.world.mesh, positions, self.camera, self.appearance, self.imgsz)
+
+    def empty_table(self) -> np.ndarray:
+        """The table without the garment (see ``SimCell.empty_table_image``)."""
+        from robot_client.sim.render import render_scene
+
+        look = replace(self.appearance, noise_seed=self.appearance.noise_seed + 1)
+        away = self.world.flat_positions + np.array([1000.0, 1000.0, 0.0])
+        return render_scene(self.world.mesh, away, self.camera, look, self.imgsz).image
 
     def capture(self) -> np.ndarray:
         self.world.settle()
@@ -214,3 +238,12 @@ class SimCell:
     def flat_image(self) -> np.ndarray:
         """A capture of the garment in its flattened reference state (the goal pose)."""
         return self.camera.render(self.world.flat_positions).image
+
+    def empty_table_image(self) -> np.ndarray:
+        """A capture of the table with the garment taken away (the cell's background).
+
+        The same camera, look, light, arm shadows and lens as every capture, with sensor
+        noise of its own (another frame of the camera); the garment is moved far outside
+        the view, so that neither it nor its shadow is in the image.
+        """
+        return self.camera.empty_table()

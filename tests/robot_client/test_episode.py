@@ -362,6 +362,29 @@ def test_a_randomize_that_never_crumples_skips_the_trial(service, tmp_path):
     assert httpx.get(f"{service.url}/v1/trials").json() == []
 
 
+def test_a_cell_that_knows_its_empty_table_posts_it_as_its_background(service, tmp_path):
+    cell = ToyShirtCell(with_flat_image=True)
+    posted = []
+
+    def empty_table():
+        image = ToyShirtCell().capture()
+        image[:] = TABLE
+        posted.append(image)
+        return image
+
+    cell.empty_table = empty_table
+    runner, client = make_runner(service, cell, tmp_path / "o.sqlite3", None)
+    with client:
+        (result,) = runner.run(1)
+    assert len(posted) == 1
+    trial = stored(service, result.trial_id)
+    assert {s["extra"]["coverage_reference"] for s in trial["steps"] if not s["padded"]} == {
+        "background"
+    }
+    # the background went in before the garment, whose goal mask then used it too
+    assert result.flattened_early
+
+
 def test_a_cell_that_knows_its_flattened_garment_registers_it(service, tmp_path):
     runner, client = make_runner(
         service, ToyShirtCell(with_flat_image=True), tmp_path / "o.sqlite3", None
@@ -413,6 +436,8 @@ def test_sis_robot_run_drives_the_simulated_cell_against_the_service(service, tm
     assert [s["outcome"] for s in steps] == [s["outcome"] for s in report["steps"]]
     for step in steps:
         assert 0 < step["ncov"] <= 1.5 and step["csst"] is not None
+        # the simulated cell posted its empty table: the service segmented against it
+        assert step["extra"]["coverage_reference"] == "background"
     # the service measured the sim's ncov from its render, against the registered flat render
     garments = httpx.get(f"{service.url}/v1/garments").json()
     assert [g["id"] for g in garments] == [trial["garment_id"]]

@@ -20,7 +20,7 @@ def sim():
     for arm in (cell.left_arm, cell.right_arm):
         arm.connect()
     for ft in (cell.left_ft, cell.right_ft):
-        ft.start()
+        ft.connect()
     return cell
 
 
@@ -35,10 +35,10 @@ def test_the_devices_follow_the_protocols(sim):
 
 def test_an_arm_carries_what_its_gripper_holds_and_the_sensor_feels_it(sim):
     centre = sim.world.config.table_center
-    sim.left_arm.move_to(np.array([*centre, 0.0]), speed=0.5)
+    sim.left_arm.stream(np.linspace(sim.left_arm.tool_position(), [*centre, 0.0], 80))
     assert sim.left_arm.tool_position() == pytest.approx([*centre, 0.0])
     sim.left_ft.bias()
-    assert sim.left_gripper.close() and sim.left_gripper.is_holding()
+    assert sim.left_gripper.grip() and sim.left_gripper.is_holding()
     vertex, offset = sim.world.grippers["left"].vertex, sim.world.grippers["left"].offset
     up = np.array([*centre, 0.3])
     sim.left_arm.stream(np.linspace(sim.left_arm.tool_position(), up, 40))
@@ -48,20 +48,21 @@ def test_an_arm_carries_what_its_gripper_holds_and_the_sensor_feels_it(sim):
     assert wrench.fz < -0.05  # the hanging garment pulls the wrist down
     sim.left_ft.bias()
     assert sim.left_ft.read().force_norm == pytest.approx(0.0, abs=1e-9)
-    sim.left_gripper.open()
+    sim.left_gripper.release()
     assert not sim.left_gripper.is_holding()
 
 
 def test_a_gripper_closing_in_the_air_holds_nothing(sim):
-    sim.right_arm.move_to(np.array([*sim.world.config.table_center, 0.3]), speed=0.5)
-    assert sim.right_gripper.close() is False
+    above = [*sim.world.config.table_center, 0.3]
+    sim.right_arm.stream(np.linspace(sim.right_arm.tool_position(), above, 80))
+    assert sim.right_gripper.grip() is False
     assert "above the fabric" in sim.right_gripper.last_grasp.reason
 
 
 def test_devices_refuse_use_before_they_start():
     cell = SimCell(**OPTIONS)
     with pytest.raises(RuntimeError, match="not connected"):
-        cell.left_arm.move_to(np.zeros(3), 0.1)
+        cell.left_arm.stream(np.zeros((2, 3)))
     with pytest.raises(RuntimeError, match="not streaming"):
         cell.right_ft.read()
     cell.left_arm.connect()
@@ -118,3 +119,25 @@ def test_the_cell_flings_the_simulated_garment_from_image_points():
     failed = cell.grasp_and_fling(empty[0], empty[1])
     assert failed.outcome == "grasp_failure"
     cell.close()
+
+
+def test_the_empty_table_is_the_capture_without_the_garment(sim):
+    from service.coverage.metrics import iou
+    from service.coverage.segmentation import segment_garment
+
+    table = sim.empty_table_image()
+    assert table.shape == (160, 160, 3) and table.dtype == np.uint8
+    flat = sim.camera.render(sim.world.flat_positions)
+    # another frame of the same camera: the same scene, its own sensor noise
+    assert not np.array_equal(table[~flat.mask], flat.image[~flat.mask])
+    off = np.abs(table[~flat.mask].astype(int) - flat.image[~flat.mask].astype(int))
+    assert np.median(off) <= 3
+    # against it, the service's segmentation finds the renderer's garment
+    assert iou(segment_garment(flat.image, table), flat.mask) >= 0.95
+    crumpled = sim.world.flat_positions.copy()
+    crumpled[:, 0] = sim.world.config.table_center[0] + 0.5 * (
+        crumpled[:, 0] - sim.world.config.table_center[0]
+    )
+    crumpled[crumpled[:, 0] > sim.world.config.table_center[0], 2] += 0.05  # a fold on top
+    look = sim.camera.render(crumpled)
+    assert iou(segment_garment(look.image, table), look.mask) >= 0.95
