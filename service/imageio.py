@@ -2,7 +2,8 @@
 
 Uploads are checked before any pixel is decoded: the format must be PNG or JPEG, the
 declared size must be within the limits (a decompression bomb is refused from its
-header), and the image must be 8-bit colour. Every refusal is an ``ImageError`` with a
+header, and so is a text or colour-profile chunk that inflates past PIL's limit), and the
+image must be 8-bit colour. Every refusal is an ``ImageError`` with a
 message a person can act on; the HTTP layer answers it with a 4xx.
 """
 
@@ -44,6 +45,8 @@ def decode_rgb(
         ) from None
     except (UnidentifiedImageError, OSError):
         raise ImageError("the upload is not a PNG or JPEG image", status=415) from None
+    except ValueError as exc:  # PIL: a zTXt/iTXt/iCCP chunk that inflates past its limit
+        raise _value_error(exc) from None
     if image.format not in ACCEPTED_FORMATS:
         raise ImageError(f"unsupported image format {image.format}; send PNG or JPEG", status=415)
     width, height = image.size
@@ -71,11 +74,22 @@ def decode_rgb(
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)
             image.load()
-    except (OSError, SyntaxError, ValueError) as exc:
+    except ValueError as exc:
+        raise _value_error(exc) from None
+    except (OSError, SyntaxError) as exc:
         raise ImageError(f"the image data is corrupt or truncated ({exc})") from None
     if image.mode not in ("RGB", "RGBA", "P", "L", "LA", "1", "CMYK", "YCbCr"):
         raise ImageError(f"unsupported pixel mode {image.mode}; send an 8-bit RGB image")
     return np.asarray(image.convert("RGB"), dtype=np.uint8)
+
+
+def _value_error(exc: ValueError) -> ImageError:
+    if "decompressed data too large" in str(exc).lower():
+        return ImageError(
+            "a metadata chunk of the image (zTXt, iTXt or iCCP) inflates past the limit",
+            status=413,
+        )
+    return ImageError(f"the image data is corrupt ({exc})")
 
 
 def encode_png(array: np.ndarray) -> bytes:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 from contextlib import asynccontextmanager
 
+from anyio import to_thread
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from sqlalchemy.orm import sessionmaker
@@ -55,10 +56,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         settings.data_dir.mkdir(parents=True, exist_ok=True)
+        # blocking work of requests runs on this many threads; the pool has a connection for each
+        to_thread.current_default_thread_limiter().total_tokens = settings.worker_threads
         engine = make_engine(
             settings.resolved_database_url,
             schema=settings.database_schema,
             busy_timeout_ms=settings.sqlite_busy_timeout_ms,
+            pool_size=settings.database_pool_size,
+            max_overflow=settings.database_max_overflow,
+            pool_timeout=settings.database_pool_timeout_s,
         )
         migrate.upgrade(engine)
         app.state.engine = engine
@@ -106,5 +112,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         RequestContextMiddleware,
         max_body_bytes=settings.max_upload_bytes,
         metrics=app.state.metrics,
+        body_timeout_s=settings.body_timeout_s,
     )
     return app

@@ -1,11 +1,21 @@
-"""Dependencies handed to routes: settings, a database session per request, API-key roles."""
+"""Dependencies handed to routes: settings, a database session per request, API-key roles.
+
+No database call runs on the event loop. Sync routes take ``SessionDep`` and are wrapped
+in ``transactional``, which commits (or rolls back) in the route's own worker thread, so
+a connection is never held between two trips through the thread pool (a request holding
+one while it queues for a thread could starve the pool). Async routes, which read their
+upload on the event loop, do their database work through ``in_session``: one short
+transaction in a worker thread.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from typing import Annotated
+import functools
+from collections.abc import Callable, Iterator
+from typing import Annotated, TypeVar
 
 from fastapi import Depends, Header, Request
+from fastapi.concurrency import run_in_threadpool
 from sqlalchemy.orm import Session
 
 from service.api.problems import Problem
@@ -28,6 +38,43 @@ def get_session(request: Request) -> Iterator[Session]:
         raise
     finally:
         session.close()
+
+
+T = TypeVar("T")
+
+
+def transactional(route: Callable[..., T]) -> Callable[..., T]:
+    """A sync route whose ``session`` is committed when it returns, rolled back when it raises,
+    in the same worker thread; the session's connection goes back to the pool at once."""
+
+    @functools.wraps(route)
+    def wrapper(*args, **kwargs):
+        session: Session = kwargs["session"]
+        try:
+            result = route(*args, **kwargs)
+            session.commit()
+        except BaseException:
+            session.rollback()
+            raise
+        return result
+
+    return wrapper
+
+
+async def in_session(request: Request, work: Callable[[Session], T]) -> T:
+    """Run ``work(session)`` in a worker thread, in one transaction committed before it returns."""
+
+    def run() -> T:
+        with request.app.state.sessionmaker() as session:
+            try:
+                result = work(session)
+                session.commit()
+            except BaseException:
+                session.rollback()
+                raise
+            return result
+
+    return await run_in_threadpool(run)
 
 
 def require(needed: str):

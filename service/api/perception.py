@@ -27,7 +27,11 @@ async def read_image_form(
     except MultiPartException as exc:
         raise Problem(400, "Malformed multipart body", str(exc), "malformed-multipart") from None
     except HTTPException as exc:  # Starlette's own refusals (too many files or fields)
-        raise Problem(400, "Malformed multipart body", str(exc.detail), "malformed-multipart") from None
+        if exc.status_code in (408, 413):  # the body's time-out or size limit
+            raise
+        raise Problem(
+            400, "Malformed multipart body", str(exc.detail), "malformed-multipart"
+        ) from None
     upload = form.get(field)
     if not isinstance(upload, UploadFile):
         raise Problem(
@@ -37,8 +41,8 @@ async def read_image_form(
             "invalid-request",
         )
     data = await upload.read()
-    try:
-        image = decode_rgb(data, settings.max_image_pixels)
+    try:  # decoding a large image takes a while: off the event loop
+        image = await run_in_threadpool(decode_rgb, data, settings.max_image_pixels)
     except ImageError as exc:
         raise Problem(exc.status, "Unusable image", str(exc), "unusable-image") from None
     values = {}
@@ -49,6 +53,13 @@ async def read_image_form(
                 422,
                 "Invalid request",
                 f"field {name!r} must be text, not a file",
+                "invalid-request",
+            )
+        if value is not None and "\x00" in value:
+            raise Problem(
+                422,
+                "Invalid request",
+                f"field {name!r} contains a NUL character",
                 "invalid-request",
             )
         values[name] = value

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from datetime import UTC, datetime
 from typing import Annotated, Literal
@@ -22,6 +23,42 @@ Attribution = Literal["first_step", "every_step"]
 NCOV_MAX = (
     1.5  # ncov above 1 happens (a garment nearer the camera, a looser goal); far above is an error
 )
+# One request's DMIM work is bounded: the most-distant-pair search is quadratic in the
+# candidates of a type; 256 of each list keeps a selection within a few tens of ms.
+MAX_CANDIDATES = 256
+EXTRA_MAX_BYTES = 4096  # a step's free-form details, as stored JSON
+EXTRA_MAX_DEPTH = 8
+SEED_MAX = 2**64 - 1
+
+
+def _no_nul(value: str) -> str:
+    if "\x00" in value:
+        raise ValueError("must not contain a NUL character")
+    return value
+
+
+Text = Annotated[str, AfterValidator(_no_nul)]
+
+
+def _depth(value, limit: int, level: int = 1) -> int:
+    if level > limit:
+        return level
+    if isinstance(value, dict):
+        return max((_depth(v, limit, level + 1) for v in value.values()), default=level)
+    if isinstance(value, list):
+        return max((_depth(v, limit, level + 1) for v in value), default=level)
+    return level - 1
+
+
+def check_extra(value: dict | None) -> dict | None:
+    if value is None:
+        return None
+    if _depth(value, EXTRA_MAX_DEPTH) > EXTRA_MAX_DEPTH:
+        raise ValueError(f"nests deeper than {EXTRA_MAX_DEPTH} levels")
+    size = len(json.dumps(value, sort_keys=True).encode())
+    if size > EXTRA_MAX_BYTES:
+        raise ValueError(f"is {size} bytes as JSON; the limit is {EXTRA_MAX_BYTES}")
+    return value
 
 
 def _finite(value: float | None, name: str) -> float | None:
@@ -84,17 +121,17 @@ class CrossingIn(Strict):
 
 
 class Candidates(Strict):
-    segments: list[SegmentIn] = Field(default_factory=list, max_length=10_000)
-    crossings: list[CrossingIn] = Field(default_factory=list, max_length=10_000)
+    segments: list[SegmentIn] = Field(default_factory=list, max_length=MAX_CANDIDATES)
+    crossings: list[CrossingIn] = Field(default_factory=list, max_length=MAX_CANDIDATES)
 
 
 class GraspRequest(Strict):
     candidates: Candidates
     policy: Policy = "sis"
-    cell: str | None = Field(None, max_length=100)
-    garment_id: str | None = Field(None, max_length=36)
+    cell: Text | None = Field(None, max_length=100)
+    garment_id: Text | None = Field(None, max_length=36)
     seed: int | None = Field(
-        None, description="Seed of the random policy, for reproducible baselines"
+        None, ge=0, le=SEED_MAX, description="Seed of the random policy, for reproducible baselines"
     )
 
 
@@ -112,9 +149,9 @@ class GraspResponse(BaseModel):
 
 class TrialCreate(Strict):
     source: Source
-    policy: str = Field(min_length=1, max_length=100)
-    cell: str = Field("default", min_length=1, max_length=100)
-    garment_id: str | None = Field(None, max_length=36)
+    policy: Text = Field(min_length=1, max_length=100)
+    cell: Text = Field("default", min_length=1, max_length=100)
+    garment_id: Text | None = Field(None, max_length=36)
     max_steps: int = Field(5, ge=1, le=20)
     id: str | None = Field(
         None,
@@ -133,7 +170,11 @@ class StepCreate(Strict):
     ncov: float | None = Field(None, ge=0, le=NCOV_MAX)
     iou: float | None = Field(None, ge=0, le=1)
     outcome: Outcome = "ok"
-    extra: dict | None = Field(None, description="Free-form details (image ids, timings)")
+    extra: Annotated[dict | None, AfterValidator(check_extra)] = Field(
+        None,
+        description=f"Free-form details (image ids, timings): at most {EXTRA_MAX_BYTES} bytes "
+        f"as JSON, {EXTRA_MAX_DEPTH} levels deep",
+    )
 
     @field_validator("ncov", "iou", mode="before")
     @classmethod

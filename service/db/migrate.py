@@ -1,4 +1,9 @@
-"""Schema upgrades and downgrades through Alembic, on the service's own engine."""
+"""Schema upgrades and downgrades through Alembic, on the service's own engine.
+
+On PostgreSQL an upgrade or downgrade runs under a transaction-level advisory lock, so
+replicas started together on an empty schema migrate one after the other: the first
+creates the tables, the others find them at the head revision and change nothing.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +13,9 @@ from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
-from sqlalchemy import Engine
+from sqlalchemy import Connection, Engine, text
+
+from service.db.engine import SCHEMA_LOCK_KEY
 
 MIGRATIONS_DIR = Path(__file__).resolve().parents[2] / "migrations"
 
@@ -21,9 +28,15 @@ def alembic_config() -> Config:
     return config
 
 
+def _lock(connection: Connection) -> None:
+    if connection.dialect.name == "postgresql":
+        connection.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": SCHEMA_LOCK_KEY})
+
+
 def upgrade(engine: Engine, revision: str = "head") -> None:
     config = alembic_config()
     with engine.begin() as connection:
+        _lock(connection)
         config.attributes["connection"] = connection
         command.upgrade(config, revision)
 
@@ -31,6 +44,7 @@ def upgrade(engine: Engine, revision: str = "head") -> None:
 def downgrade(engine: Engine, revision: str) -> None:
     config = alembic_config()
     with engine.begin() as connection:
+        _lock(connection)
         config.attributes["connection"] = connection
         command.downgrade(config, revision)
 

@@ -6,12 +6,13 @@ import time
 
 import numpy as np
 from fastapi import APIRouter, Request
+from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 
-from service.api.deps import SessionDep, WriteRole
+from service.api.deps import WriteRole, in_session
 from service.api.perception import detect_for_policy, read_image_form
 from service.api.problems import Problem
-from service.api.schemas import GraspRequest, GraspResponse, Point
+from service.api.schemas import SEED_MAX, GraspRequest, GraspResponse, Point
 from service.db import store
 from service.dmim.select import NoCandidatePair, candidates_from, select_pair, select_random
 
@@ -88,13 +89,16 @@ def decide(
         }
     },
 )
-async def grasp(request: Request, session: SessionDep) -> GraspResponse:
+async def grasp(request: Request) -> GraspResponse:
+    """A grasp pair: SFEM on the image, then DMIM; or DMIM alone on JSON ``candidates`` (at
+    most 256 segments and 256 crossings). Parsing, detection and selection run in the
+    thread pool."""
     content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
     start = time.perf_counter()
     if content_type == "application/json":
         raw = await request.body()
         try:
-            body = GraspRequest.model_validate_json(raw)
+            body = await run_in_threadpool(GraspRequest.model_validate_json, raw)
         except ValidationError as exc:
             raise _validation_problem(exc) from None
         candidates = body.candidates.model_dump()
@@ -121,7 +125,9 @@ async def grasp(request: Request, session: SessionDep) -> GraspResponse:
             "unsupported-media-type",
         )
     attribution = request.app.state.settings.default_attribution
-    fields, decision_timing = decide(session, policy, candidates, seed, attribution)
+    fields, decision_timing = await in_session(
+        request, lambda session: decide(session, policy, candidates, seed, attribution)
+    )
     request.app.state.metrics.grasps.labels(policy).inc()
     timing = {**timing, **decision_timing, "total": (time.perf_counter() - start) * 1000.0}
     return GraspResponse(**fields, candidates=candidates, timing_ms=timing)
@@ -131,8 +137,13 @@ def _int_or_none(value: str | None) -> int | None:
     if value in (None, ""):
         return None
     try:
-        return int(value)
+        seed = int(value)
     except ValueError:
         raise Problem(
             422, "Invalid request", f"seed must be an integer, got {value!r}", "invalid-request"
         ) from None
+    if not 0 <= seed <= SEED_MAX:
+        raise Problem(
+            422, "Invalid request", f"seed must be in 0..{SEED_MAX}, got {seed}", "invalid-request"
+        )
+    return seed

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Query
 
-from service.api.deps import ReadRole, SessionDep
+from service.api.deps import ReadRole, SessionDep, transactional
 from service.api.problems import Problem
 from service.api.schemas import (
     Attribution,
@@ -42,6 +42,7 @@ def entries_out(entries: list[MatrixEntry]) -> list[MatrixEntryOut]:
 
 
 @router.get("", response_model=DecisionMatrixOut, dependencies=[ReadRole])
+@transactional
 def decision_matrix(
     session: SessionDep,
     sources: str | None = Query(
@@ -67,6 +68,7 @@ def decision_matrix(
 
 
 @router.get("/history", response_model=HistoryOut, dependencies=[ReadRole])
+@transactional
 def history(
     session: SessionDep,
     sources: str | None = None,

@@ -1,4 +1,9 @@
-"""Operations: liveness, readiness and Prometheus metrics."""
+"""Operations: liveness, readiness and Prometheus metrics.
+
+``/healthz`` runs on the event loop itself: it touches neither the database nor the
+thread pool, so it answers while every worker thread is busy. ``/readyz`` checks the
+database, the migration, the models and that the data folder takes a write.
+"""
 
 from __future__ import annotations
 
@@ -8,13 +13,14 @@ from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from sqlalchemy import text
 
 from service import __version__
+from service.api.storage import data_dir_state
 from service.db import migrate
 
 router = APIRouter(tags=["operations"])
 
 
 @router.get("/healthz")
-def healthz() -> dict:
+async def healthz() -> dict:
     """The process is up."""
     return {"status": "ok", "version": __version__}
 
@@ -36,14 +42,18 @@ def readyz(request: Request) -> JSONResponse:
         if state.pipeline is not None
         else {"sle": None, "scd1": None, "scd2": None}
     )
+    settings = state.settings
+    data_dir = data_dir_state(settings.data_dir, settings.min_free_bytes)
     ready = (
         database["reachable"]
         and database["revision"] == database["head"]
         and not state.pipeline_error
+        and data_dir["writable"]
     )
     body = {
         "status": "ready" if ready else "not ready",
         "database": database,
+        "data_dir": data_dir,
         "models": models,
         "detector": all(models.values()),
     }

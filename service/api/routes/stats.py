@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Query
 
-from service.api.deps import ReadRole, SessionDep
+from service.api.deps import ReadRole, SessionDep, transactional
 from service.api.schemas import CompareStep, Source, StepStats
 from service.db import store
 from service.dmim.stats import mean_ci95, welch_greater
@@ -13,6 +13,7 @@ router = APIRouter(prefix="/v1/stats", tags=["statistics"])
 
 
 @router.get("/steps", response_model=list[StepStats], dependencies=[ReadRole])
+@transactional
 def steps(
     session: SessionDep,
     policy: str | None = None,
@@ -37,6 +38,7 @@ def steps(
 
 
 @router.get("/compare", response_model=list[CompareStep], dependencies=[ReadRole])
+@transactional
 def compare(
     session: SessionDep,
     a: str = Query(min_length=1, description="Policy a (H1: a beats b)"),

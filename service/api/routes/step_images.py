@@ -11,23 +11,23 @@ that names them; the manifest is written last, so a reader never finds a half-st
 from __future__ import annotations
 
 import io
-import os
 import re
-import uuid
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Literal
 
 from fastapi import APIRouter, Request, Response, status
 from fastapi import Path as PathParam
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse
 from PIL import Image
 from pydantic import BaseModel, Field, ValidationError
 
-from service.api.deps import ReadRole, SessionDep, WriteRole
+from service.api.deps import ReadRole, SessionDep, WriteRole, in_session, transactional
 from service.api.perception import read_image_form
 from service.api.problems import Problem
 from service.api.schemas import UtcDatetime
+from service.api.storage import write_atomic
 from service.db import store
 from service.settings import Settings
 
@@ -72,10 +72,7 @@ def _manifest_path(folder: Path, index: int) -> Path:
 
 def _write_atomic(path: Path, data: bytes) -> None:
     """Write through a temporary file and rename, so a reader never sees half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    temporary.write_bytes(data)
-    os.replace(temporary, path)
+    write_atomic(path, data, f"the step image {path.name}")
 
 
 def read_manifest(folder: Path, trial_id: str, index: int) -> StepImages | None:
@@ -113,9 +110,13 @@ async def _checked_upload(request: Request, field: str) -> tuple[bytes, str, int
     upload = (await request.form())[field]
     await upload.seek(0)
     data = await upload.read()
-    with Image.open(io.BytesIO(data)) as opened:
-        fmt = opened.format
+    fmt = await run_in_threadpool(_format_of, data)
     return data, fmt, image.shape[1], image.shape[0]
+
+
+def _format_of(data: bytes) -> str:
+    with Image.open(io.BytesIO(data)) as opened:
+        return opened.format
 
 
 def _step_exists(session, trial_id: str, index: int) -> None:
@@ -138,14 +139,13 @@ def _step_exists(session, trial_id: str, index: int) -> None:
 async def upload_step_images(
     trial_id: str,
     request: Request,
-    session: SessionDep,
     response: Response,
     index: int = PathParam(ge=1, le=1000),
 ) -> StepImages:
     """Store a step's camera image (multipart ``image``) and optional ``seam_map`` (the same
     size), with JPEG thumbnails. 201 the first time, 200 when it replaces earlier images."""
     settings: Settings = request.app.state.settings
-    _step_exists(session, trial_id, index)
+    await in_session(request, lambda session: _step_exists(session, trial_id, index))
     image = await _checked_upload(request, "image")
     seam_map = None
     if (await request.form()).get("seam_map") is not None:
@@ -159,6 +159,18 @@ async def upload_step_images(
             "resolution-mismatch",
         )
     folder = trial_folder(settings, trial_id)
+    manifest, replaced = await run_in_threadpool(
+        _store_step_images, folder, trial_id, index, image, seam_map
+    )
+    if replaced:
+        response.status_code = status.HTTP_200_OK
+    return manifest
+
+
+def _store_step_images(
+    folder: Path, trial_id: str, index: int, image: tuple, seam_map: tuple | None
+) -> tuple[StepImages, bool]:
+    """Write the uploads, their thumbnails and, last, the manifest (in a worker thread)."""
     replaced = _manifest_path(folder, index).exists()
     files: dict[str, StoredImage] = {}
     for kind, upload in (("image", image), ("seam_map", seam_map)):
@@ -181,12 +193,11 @@ async def upload_step_images(
     for stale in folder.glob(f"step-{index}-*"):
         if stale.name not in {f.file for f in files.values()}:
             stale.unlink(missing_ok=True)
-    if replaced:
-        response.status_code = status.HTTP_200_OK
-    return manifest
+    return manifest, replaced
 
 
 @router.get("/{trial_id}/images", response_model=list[StepImages], dependencies=[ReadRole])
+@transactional
 def list_step_images(trial_id: str, request: Request, session: SessionDep) -> list[StepImages]:
     """The image manifests of every step of a trial that has images, by step index."""
     trial = store.get_trial(session, trial_id)
@@ -200,6 +211,7 @@ def list_step_images(trial_id: str, request: Request, session: SessionDep) -> li
     dependencies=[ReadRole],
     responses={200: {"content": {"image/png": {}, "image/jpeg": {}}}},
 )
+@transactional
 def get_step_image(
     trial_id: str,
     kind: ImageKind,

@@ -6,7 +6,7 @@ import json
 
 from fastapi import APIRouter, Query, Request, Response, status
 
-from service.api.deps import JsonBody, ReadRole, SessionDep, WriteRole
+from service.api.deps import JsonBody, ReadRole, SessionDep, WriteRole, transactional
 from service.api.schemas import (
     Point,
     Source,
@@ -62,6 +62,7 @@ def trial_out(t: Trial) -> TrialOut:
 
 
 @router.post("", status_code=201, response_model=TrialCreated, dependencies=[WriteRole, JsonBody])
+@transactional
 def create_trial(body: TrialCreate, session: SessionDep, response: Response) -> TrialCreated:
     trial, created = store.create_trial(session, store.TrialInput(**body.model_dump()))
     if not created:
@@ -70,14 +71,15 @@ def create_trial(body: TrialCreate, session: SessionDep, response: Response) -> 
 
 
 @router.get("", response_model=list[TrialOut], dependencies=[ReadRole])
+@transactional
 def list_trials(
     session: SessionDep,
     source: Source | None = None,
-    policy: str | None = None,
-    cell: str | None = None,
+    policy: str | None = Query(None, max_length=100),
+    cell: str | None = Query(None, max_length=100),
     status: str | None = Query(None, pattern="^(open|closed)$"),
-    limit: int = Query(100, ge=1, le=1000),
-    offset: int = Query(0, ge=0),
+    limit: int = Query(100, ge=1, le=500),
+    offset: int = Query(0, ge=0, le=2**31 - 1),
 ) -> list[TrialOut]:
     return [
         trial_out(t)
@@ -86,6 +88,7 @@ def list_trials(
 
 
 @router.get("/{trial_id}", response_model=TrialOut, dependencies=[ReadRole])
+@transactional
 def get_trial(trial_id: str, session: SessionDep) -> TrialOut:
     return trial_out(store.get_trial(session, trial_id))
 
@@ -93,6 +96,7 @@ def get_trial(trial_id: str, session: SessionDep) -> TrialOut:
 @router.post(
     "/{trial_id}/steps", status_code=201, response_model=StepOut, dependencies=[WriteRole, JsonBody]
 )
+@transactional
 def add_step(trial_id: str, body: StepCreate, session: SessionDep, response: Response) -> StepOut:
     step, created = store.add_step(
         session,
@@ -114,6 +118,7 @@ def add_step(trial_id: str, body: StepCreate, session: SessionDep, response: Res
 
 
 @router.post("/{trial_id}/close", response_model=TrialClosed, dependencies=[WriteRole, JsonBody])
+@transactional
 def close_trial(
     trial_id: str, body: TrialClose, session: SessionDep, request: Request
 ) -> TrialClosed:
