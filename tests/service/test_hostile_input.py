@@ -205,7 +205,9 @@ def refuse_writes(monkeypatch, backend):
 
     def write_bytes(self, data):
         if state["errno"] is not None and str(self).startswith(str(backend.data_dir)):
-            raise OSError(state["errno"], f"simulated: {errno.errorcode[state['errno']]}", str(self))
+            raise OSError(
+                state["errno"], f"simulated: {errno.errorcode[state['errno']]}", str(self)
+            )
         return original(self, data)
 
     monkeypatch.setattr(pathlib.Path, "write_bytes", write_bytes)
@@ -217,7 +219,9 @@ def test_a_data_folder_that_refuses_writes_is_a_503(client, refuse_writes, code,
     trial_id = new_step(client)
     refuse_writes["errno"] = code
     posts = [
-        client.post("/v1/cells/c1/background", files={"image": ("a.png", png_bytes(), "image/png")}),
+        client.post(
+            "/v1/cells/c1/background", files={"image": ("a.png", png_bytes(), "image/png")}
+        ),
         client.post(
             f"/v1/trials/{trial_id}/steps/1/images",
             files={"image": ("a.png", png_bytes(), "image/png")},

@@ -23,7 +23,8 @@ def same_entries(a: list[dict], b: list[dict]) -> bool:
     key = lambda e: (e["k"], e["l"])  # noqa: E731
     a, b = sorted(a, key=key), sorted(b, key=key)
     return [(key(e), e["trials"]) for e in a] == [(key(e), e["trials"]) for e in b] and all(
-        math.isclose(x["score"], y["score"], rel_tol=1e-9, abs_tol=1e-12) for x, y in zip(a, b)
+        math.isclose(x["score"], y["score"], rel_tol=1e-9, abs_tol=1e-12)
+        for x, y in zip(a, b, strict=True)
     )
 
 
