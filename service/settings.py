@@ -95,6 +95,14 @@ class Settings(BaseSettings):
         "first_step", description="Attribution of the matrix that POST /v1/grasp selects with"
     )
 
+    # --- dashboard -------------------------------------------------------------------
+    default_cell: str = Field(
+        "sim",
+        max_length=100,
+        description="The cell the demonstration page records for unless the person names "
+        "another (sis demo's simulated cell is sim)",
+    )
+
     @field_validator("api_keys", "cors_origins", mode="before")
     @classmethod
     def _split_commas(cls, value: object) -> object:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 from fastapi.responses import FileResponse, HTMLResponse
 from jinja2 import Environment, FileSystemLoader, select_autoescape
 
@@ -44,8 +44,8 @@ _templates = Environment(
 )
 
 
-def _page(template: str, title: str) -> HTMLResponse:
-    html = _templates.get_template(template).render(title=title, version=__version__)
+def _page(template: str, title: str, **context) -> HTMLResponse:
+    html = _templates.get_template(template).render(title=title, version=__version__, **context)
     return HTMLResponse(
         html,
         headers={"Content-Security-Policy": CONTENT_SECURITY_POLICY, "Cache-Control": "no-cache"},
@@ -59,9 +59,11 @@ def dashboard() -> HTMLResponse:
 
 
 @router.get("/demonstration", response_class=HTMLResponse)
-def demonstration() -> HTMLResponse:
-    """Record a human demonstration step by step: U_init of the paper (Sec. IV-B-2, V-B-2)."""
-    return _page("demonstration.html", "SIS demonstration")
+def demonstration(request: Request) -> HTMLResponse:
+    """Record a human demonstration step by step: U_init of the paper (Sec. IV-B-2, V-B-2).
+    The cell field starts at ``SIS_DEFAULT_CELL``."""
+    settings = request.app.state.settings
+    return _page("demonstration.html", "SIS demonstration", default_cell=settings.default_cell)
 
 
 @router.get("/static/{name}")

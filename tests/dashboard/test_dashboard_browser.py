@@ -191,30 +191,70 @@ def test_failures_are_marked_on_the_trial_and_listed(browser, shared):
     assert page.locator("#trials article").get_attribute("data-trial-id") == failed_id
 
 
-def test_each_step_shows_its_image_seam_map_and_chosen_pair(browser, shared):
+def test_each_step_shows_its_whole_image_with_the_pair_and_a_seam_map_overlay(browser, shared):
     live, robot, filled = shared.live, shared.robot, shared.ids
     page, _ = open_page(browser, live, "/dashboard")
     trial = robot.get(f"/v1/trials/{filled[3]}").json()
     step = trial["steps"][0]
     box = page.locator(f'[data-trial-id="{trial["id"]}"] [data-step="1"]')
-    box.locator("svg[data-kind=seam_map_thumbnail] image").wait_for()
-    for kind in ("thumbnail", "seam_map_thumbnail"):
-        thumb = box.locator(f"svg[data-kind={kind}]")
-        assert thumb.locator("image").get_attribute("href").startswith("blob:")
-        left, right = thumb.locator("circle.grasp-L"), thumb.locator("circle.grasp-R")
-        assert float(left.get_attribute("cx")) == pytest.approx(step["left"]["x"])
-        assert float(left.get_attribute("cy")) == pytest.approx(step["left"]["y"])
-        assert float(right.get_attribute("cx")) == pytest.approx(step["right"]["x"])
-        assert float(right.get_attribute("cy")) == pytest.approx(step["right"]["y"])
+    thumb = box.locator("svg[data-kind=thumbnail]")
+    thumb.locator("image.seam-overlay").wait_for(state="attached")
+    # the whole image: its viewBox is the image's, drawn with "meet" (no crop)
+    assert thumb.get_attribute("viewBox") == "0 0 320 240"
+    assert thumb.get_attribute("preserveAspectRatio") == "xMidYMid meet"
+    assert thumb.locator("image.base").get_attribute("href").startswith("blob:")
+    left, right = thumb.locator("circle.grasp-L"), thumb.locator("circle.grasp-R")
+    assert float(left.get_attribute("cx")) == pytest.approx(step["left"]["x"])
+    assert float(left.get_attribute("cy")) == pytest.approx(step["left"]["y"])
+    assert float(right.get_attribute("cx")) == pytest.approx(step["right"]["x"])
+    assert float(right.get_attribute("cy")) == pytest.approx(step["right"]["y"])
+    # no placeholder: the seam-map is an overlay, hidden until toggled
+    assert "no seam-map" not in box.text_content()
+    overlay = thumb.locator("image.seam-overlay")
+    assert not overlay.is_visible()
+    page.check("#overlay-all")
+    assert overlay.is_visible()
     # the thumbnail drawn is the one the service stores
     natural = page.evaluate(
         """async (href) => {
             const img = new Image(); img.src = href; await img.decode();
             return [img.naturalWidth, img.naturalHeight];
         }""",
-        box.locator("svg[data-kind=thumbnail] image").get_attribute("href"),
+        thumb.locator("image.base").get_attribute("href"),
     )
     assert natural == [320, 240]
+
+
+def test_a_square_step_image_is_shown_whole_and_enlarges_with_its_overlay(browser, live, robot):
+    trial = post_trial(robot, cssts=[("shoulder", "bottom_hem")], ncovs=[0.6], size=(640, 640))
+    page, console = open_page(browser, live, "/dashboard")
+    tile = page.locator(f'[data-trial-id="{trial}"] [data-step="1"] button.thumb')
+    tile.locator("image.seam-overlay").wait_for(state="attached")
+    box = tile.bounding_box()
+    assert box["width"] == pytest.approx(box["height"], abs=2)  # the tile is square, as the image
+    tile.click()
+    dialog = page.locator("#image-dialog")
+    dialog.wait_for(state="visible")
+    big = dialog.locator("svg[data-kind=image]")
+    big.locator("image.base").wait_for(state="attached")
+    assert big.get_attribute("viewBox") == "0 0 640 640"
+    natural = page.evaluate(
+        """async (href) => {
+            const img = new Image(); img.src = href; await img.decode();
+            return [img.naturalWidth, img.naturalHeight];
+        }""",
+        big.locator("image.base").get_attribute("href"),
+    )
+    assert natural == [640, 640]  # the full image, not the thumbnail
+    assert big.bounding_box()["width"] > 2 * box["width"]
+    overlay = big.locator("image.seam-overlay")
+    assert not overlay.is_visible()
+    page.check("#dialog-overlay")
+    assert overlay.is_visible()
+    assert big.locator("circle.grasp-L").count() == 1
+    page.click("#image-dialog-close")
+    dialog.wait_for(state="hidden")
+    assert console.errors == []
 
 
 def test_per_step_curves_have_one_series_per_policy_with_bands(browser, shared):

@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from service.settings import Settings
 from service.sfem.inference import SeamResult
-from tests.dashboard.conftest import VIEWER_KEY, open_page
+from tests.dashboard.conftest import ROBOT_KEY, VIEWER_KEY, open_page
 from tests.dashboard.fill import shirt_scene
+from tests.dashboard.live import LiveService
 
 W, H = 320, 240
 
@@ -63,10 +65,13 @@ def test_a_demonstration_recorded_in_the_page_shows_up_in_get_trials(
     load_image(page, first)
     status = page.locator("#detector-status")
     page.wait_for_function(
-        "() => document.getElementById('detector-status').textContent.includes('not available')"
+        "() => document.getElementById('detector-status').textContent.includes('no seam detector')"
     )
-    assert "no seam detector is installed" in status.text_content()
-    assert "Choose the seam type" in status.text_content()
+    said = status.text_content()
+    assert "This service has no seam detector installed" in said
+    assert "choose each one's seam type from its list" in said
+    assert "/v1/" not in said and "candidates" not in said  # the operator's words, not the API's
+    assert page.input_value("#cell") == "sim"  # SIS_DEFAULT_CELL's default, sis demo's cell
 
     # step 1: B clicked left of A, so the API's left is B
     click_image(page, 250.0, 60.0)
@@ -265,3 +270,14 @@ def test_a_file_that_is_not_an_image_is_reported(browser, live, tmp_path):
     bad.write_bytes(b"this is not a picture")
     page.set_input_files("#image-file", str(bad))
     assert "is not an image the browser can show" in wait_message(page, "notes.png")
+
+
+def test_the_cell_field_starts_at_the_configured_cell(browser, tmp_path):
+    settings = Settings(data_dir=tmp_path, api_keys=[f"robot:{ROBOT_KEY}"], default_cell="lab-a")
+    service = LiveService(settings).start()
+    try:
+        page, console = open_page(browser, service, "/dashboard/demonstration")
+        assert page.input_value("#cell") == "lab-a"
+        assert console.errors == []
+    finally:
+        service.stop()

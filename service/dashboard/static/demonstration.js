@@ -70,10 +70,26 @@ async function detect() {
   } catch (err) {
     state.candidates = null;
     status.className = "status-line error";
-    const said = err instanceof ApiError && err.status === 503 ? `${err.title}: ${err.detail}` : explain(err);
-    status.textContent = `${said.replace(/[.\s]*$/, ".")} Choose the seam type of each point you click from its list.`;
+    status.textContent = detectorTrouble(err);
   }
   drawStage();
+}
+
+/** What the person at the cell reads when the seams cannot be shown (never the API's wording). */
+function detectorTrouble(err) {
+  const then = " Click the two points you grasp and choose each one's seam type from its list.";
+  if (err instanceof ApiError) {
+    if (err.status === 503) return "This service has no seam detector installed, so no seams are drawn." + then;
+    if (err.status === 401 || err.status === 403) {
+      return "This key may not run the seam detector (a robot or admin key can)." + then;
+    }
+    if (err.status === 413) return "The image is too large for this service; use a smaller photograph.";
+    if (err.status === 415 || err.status === 422) {
+      return "The service could not read this image as a colour PNG or JPEG photograph; choose another.";
+    }
+    if (err.status === 0) return "The service does not answer; check that it is running." + then;
+  }
+  return "The seams could not be found on this image." + then;
 }
 
 function drawStage() {
@@ -174,9 +190,14 @@ async function loadGarments() {
   try {
     const garments = await apiJson("/v1/garments");
     if (!garments.length) return;
+    // A name registered more than once (different reference images) shows its date too.
+    const named = {};
+    garments.forEach((g) => { named[g.name] = (named[g.name] || 0) + 1; });
+    const label = (g) => `${g.name} (${g.category})` +
+      (named[g.name] > 1 ? ` · registered ${new Date(g.created_at).toLocaleString()}` : "");
     select.replaceChildren(
       el("option", { value: "" }, "none (type the ncov)"),
-      ...garments.map((g) => el("option", { value: g.id }, `${g.name} (${g.category})`)),
+      ...garments.map((g) => el("option", { value: g.id }, label(g))),
     );
   } catch (err) {
     select.replaceChildren(el("option", { value: "" }, "garments unavailable"));
