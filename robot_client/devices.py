@@ -11,6 +11,7 @@ as seen by the camera) unless a driver says otherwise.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -38,48 +39,72 @@ class Wrench:
         return float(np.linalg.norm(self.force))
 
 
+Guard = Callable[[], None]
+"""Called before each controller cycle of a motion; what it raises stops the motion there."""
+
+
 @runtime_checkable
-class Arm(Protocol):
-    """A position-controlled arm whose tool point is commanded in the table frame."""
+class Device(Protocol):
+    """The lifecycle every device shares.
+
+    ``connect`` opens what the device needs (a session, a stream) and is a no-op when it is
+    connected; ``close`` releases all of it, even after a failure, and is a no-op when it is
+    not; ``is_connected`` says which of the two holds.
+    """
 
     name: str
-    cycle_s: float  # the controller's streaming cycle (8 ms on an RC8)
 
     def connect(self) -> None: ...
     def close(self) -> None: ...
+    @property
+    def is_connected(self) -> bool: ...
+
+
+@runtime_checkable
+class Arm(Device, Protocol):
+    """A position-controlled arm whose tool point is commanded in the table frame.
+
+    It moves only along streamed trajectories, which the cell checks (``check_plan``) before
+    they are sent: there is no point-to-point move that bypasses the check.
+    """
+
+    cycle_s: float  # the controller's streaming cycle (8 ms on an RC8)
+
     def tool_position(self) -> np.ndarray:
         """Current tool point (3,) in metres."""
         ...
 
-    def move_to(self, position: np.ndarray, speed: float) -> None:
-        """Point-to-point move, blocking until reached."""
+    def stream(self, positions: np.ndarray, guard: Guard | None = None) -> None:
+        """Follow positions (N, 3) sampled at ``cycle_s`` (slave mode on an RC8).
+
+        ``guard``, when given, is called before each position is sent; what it raises halts
+        the arm and propagates, so the arm stops within one cycle of the guard's refusal.
+        """
         ...
 
-    def stream(self, positions: np.ndarray) -> None:
-        """Follow positions (N, 3) sampled at ``cycle_s`` (slave mode on an RC8)."""
+    def halt(self) -> None:
+        """Stop now, from any thread, without waiting for a motion in progress; a stream in
+        progress raises."""
         ...
-
-    def halt(self) -> None: ...
 
 
 @runtime_checkable
-class Gripper(Protocol):
-    name: str
+class Gripper(Device, Protocol):
+    def grip(self) -> bool:
+        """Close the fingers; True if something is held."""
+        ...
 
-    def open(self) -> None: ...
-    def close(self) -> bool:
-        """Close; True if something is held."""
+    def release(self) -> None:
+        """Open the fingers."""
         ...
 
     def is_holding(self) -> bool: ...
 
 
 @runtime_checkable
-class ForceTorqueSensor(Protocol):
-    name: str
+class ForceTorqueSensor(Device, Protocol):
+    """A wrist sensor; ``connect`` starts its stream, ``close`` stops it."""
 
-    def start(self) -> None: ...
-    def stop(self) -> None: ...
     def bias(self) -> None:
         """Zero the sensor at the current load."""
         ...
@@ -90,9 +115,7 @@ class ForceTorqueSensor(Protocol):
 
 
 @runtime_checkable
-class Camera(Protocol):
-    name: str
-
+class Camera(Device, Protocol):
     def capture(self) -> np.ndarray:
         """One RGB image (H, W, 3) uint8."""
         ...

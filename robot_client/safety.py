@@ -3,9 +3,9 @@
 A plan (a ``DualArmTrajectory``) is refused with ``UnsafePlan`` and a reason an operator
 can act on when a sample leaves its arm's workspace box, when the two tool points come
 closer than the minimum separation, or when a per-cycle speed or acceleration exceeds its
-limit. While a plan runs, the executor reads the wrist force/torque sensors between
-chunks and aborts with ``ForceAbort`` once a force passes the abort threshold (a garment
-snagged on the table, an arm pushing into something).
+limit. While a plan runs, the cell reads the wrist force/torque sensors before every
+controller cycle (the executor's guard) and aborts with ``ForceAbort`` once a force passes
+the abort threshold (a garment snagged on the table, an arm pushing into something).
 """
 
 from __future__ import annotations

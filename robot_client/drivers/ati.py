@@ -133,7 +133,7 @@ class AtiSensorConfig(BaseModel):
 
 @dataclass(frozen=True)
 class RdtStats:
-    """Stream accounting since the last start()."""
+    """Stream accounting since the last connect()."""
 
     received: int  # well-formed records
     lost: int  # rdt_sequence gaps not filled by late records
@@ -169,7 +169,11 @@ class AtiRdtSensor:
 
     # -- lifecycle -------------------------------------------------------------------
 
-    def start(self) -> None:
+    @property
+    def is_connected(self) -> bool:
+        return self._thread is not None
+
+    def connect(self) -> None:
         """Open the socket, ask for realtime streaming and wait for the first record."""
         if self._thread is not None:
             return
@@ -183,7 +187,7 @@ class AtiRdtSensor:
             raise SensorUnreachableError(
                 f"{self.name}: cannot reach RDT sensor at {self._where()}: {exc}"
             ) from exc
-        # A short receive timeout lets the thread notice stop() without a wake-up packet.
+        # A short receive timeout lets the thread notice close() without a wake-up packet.
         sock.settimeout(0.05)
         self._socket = sock
         self._running.set()
@@ -194,10 +198,10 @@ class AtiRdtSensor:
             self._send(RdtCommand.START_REALTIME)
             self.wait_for_records(1, self.config.start_timeout_s)
         except AtiError:
-            self.stop()
+            self.close()
             raise
 
-    def stop(self) -> None:
+    def close(self) -> None:
         """Ask the sensor to stop streaming and close the socket."""
         if self._thread is None:
             return
@@ -211,11 +215,11 @@ class AtiRdtSensor:
         self._socket = None
 
     def __enter__(self) -> AtiRdtSensor:
-        self.start()
+        self.connect()
         return self
 
     def __exit__(self, *exc_info: object) -> None:
-        self.stop()
+        self.close()
 
     # -- ForceTorqueSensor -----------------------------------------------------------
 
@@ -239,7 +243,7 @@ class AtiRdtSensor:
         with self._lock:
             self._raise_latched_fault()
             latest = self._latest
-        assert latest is not None  # start() returned only after the first record
+        assert latest is not None  # connect() returned only after the first record
         age = time.monotonic() - latest.timestamp
         if age > self.config.stale_after_s:
             raise StaleSensorError(
@@ -314,7 +318,7 @@ class AtiRdtSensor:
 
     def _require_started(self, what: str) -> None:
         if self._thread is None:
-            raise AtiError(f"{self.name}: {what}() needs start() first")
+            raise AtiError(f"{self.name}: {what}() needs connect() first")
 
     def _raise_latched_fault(self) -> None:
         if self._latched_status:

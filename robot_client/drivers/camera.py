@@ -50,6 +50,15 @@ class FileCamera:
         self._next = 0
         self.last_path: Path | None = None
 
+    # A folder holds no session: the camera is ready from construction to the end.
+    is_connected = True
+
+    def connect(self) -> None:
+        """Nothing to open: the images were listed when the camera was built."""
+
+    def close(self) -> None:
+        """Nothing to release."""
+
     def capture(self) -> np.ndarray:
         """The next image as RGB (H, W, 3) uint8; after the last one comes the first."""
         path = self.files[self._next]
@@ -74,7 +83,11 @@ class BaslerCameraConfig(BaseModel):
 
 
 class BaslerCamera:
-    """A Basler camera through pypylon; implements ``Camera``."""
+    """A Basler camera through pypylon; implements ``Camera``.
+
+    The camera is opened when it is built (so that a wrong serial fails at once);
+    ``close`` releases it and ``connect`` opens it again.
+    """
 
     def __init__(self, config: BaslerCameraConfig) -> None:
         self.config = config
@@ -95,17 +108,35 @@ class BaslerCamera:
             else:
                 device = factory.CreateFirstDevice()
             self._camera = pylon.InstantCamera(device)
-            self._camera.Open()
-            if config.exposure_us is not None:
-                self._camera.ExposureTime.Value = config.exposure_us
         except self._errors as exc:
             raise CameraError(f"{self.name}: cannot open a Basler camera ({which}): {exc}") from exc
+        self._open = False
+        self.connect()
         self._converter = pylon.ImageFormatConverter()
         self._converter.OutputPixelFormat = pylon.PixelType_RGB8packed
         self._converter.OutputBitAlignment = pylon.OutputBitAlignment_MsbAligned
 
+    @property
+    def is_connected(self) -> bool:
+        return self._open
+
+    def connect(self) -> None:
+        """Open the camera and set its exposure; a no-op when it is open."""
+        if self._open:
+            return
+        which = f"serial {self.config.serial_number}" if self.config.serial_number else "any serial"
+        try:
+            self._camera.Open()
+            if self.config.exposure_us is not None:
+                self._camera.ExposureTime.Value = self.config.exposure_us
+        except self._errors as exc:
+            raise CameraError(f"{self.name}: cannot open a Basler camera ({which}): {exc}") from exc
+        self._open = True
+
     def capture(self) -> np.ndarray:
         """Grab one frame and return it as RGB (H, W, 3) uint8."""
+        if not self._open:
+            raise CameraError(f"{self.name}: the camera is closed: call connect() first")
         try:
             result = self._camera.GrabOne(self.config.grab_timeout_ms)
         except self._errors as exc:
@@ -126,7 +157,9 @@ class BaslerCamera:
         return np.ascontiguousarray(image, dtype=np.uint8)
 
     def close(self) -> None:
-        self._camera.Close()
+        if self._open:
+            self._camera.Close()
+            self._open = False
 
     def __enter__(self) -> BaslerCamera:
         return self

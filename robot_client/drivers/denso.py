@@ -1,20 +1,24 @@
 """DENSO RC8 devices over b-CAP: the arm (``DensoArm``) and the hand-I/O gripper.
 
 The cell's arms are two DENSO VS087 on RC8 controllers (paper, Sec. V-A). ``DensoArm``
-implements the ``Arm`` protocol: it starts the b-CAP service, connects the controller
-through the provider ``CaoProv.DENSO.VRC``, takes the robot ``Arm``, takes the arm
-(TakeArm), turns the motor on and sets the external speed (ExtSpeed); point-to-point moves
-are Robot_Move, and trajectories are streamed in slave mode (slvChangeMode, then one slvMove
-per 8 ms controller cycle); on close it leaves slave mode, turns the motor off, gives the arm
-back and releases every handle. Tool points come in the table frame in metres and go to the
-controller in the robot base frame in millimetres, through the base origin and yaw of the
-arm's config. ``DensoHandGripper`` implements ``Gripper`` through the controller's hand I/O,
-read and written as b-CAP controller variables (Controller_GetVariable, then
-Variable_GetValue / Variable_PutValue), with configurable variable names.
+implements the ``Arm`` protocol over two b-CAP connections. The motion connection starts
+the b-CAP service, connects the controller through the provider ``CaoProv.DENSO.VRC``,
+takes the robot ``Arm``, takes the arm (TakeArm), turns the motor on and sets the external
+speed (ExtSpeed); trajectories are streamed on it in slave mode (slvChangeMode, then one
+slvMove per 8 ms controller cycle); on close it leaves slave mode, turns the motor off,
+gives the arm back and releases every handle. The halt connection, opened first, holds only
+a robot handle and carries nothing but Robot_Halt, so that a halt never waits behind a call
+in progress on the motion connection (a b-CAP connection answers one call at a time).
+Tool points come in the table frame in metres and go to the controller in the robot base
+frame in millimetres, through the base origin and yaw of the arm's config.
+``DensoHandGripper`` implements ``Gripper`` through the controller's hand I/O, read and
+written as b-CAP controller variables (Controller_GetVariable, then Variable_GetValue /
+Variable_PutValue), with configurable variable names.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -24,6 +28,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from robot_client.devices import Guard
 from robot_client.drivers.bcap import (
     E_BUF_FULL,
     BcapClient,
@@ -32,9 +37,10 @@ from robot_client.drivers.bcap import (
     BcapException,
 )
 
+log = logging.getLogger(__name__)
+
 PROVIDER = "CaoProv.DENSO.VRC"
 DEFAULT_PORT = 5007
-MOVE_P = 1  # Robot_Move interpolation: PTP
 
 # slvChangeMode argument: the pose type in the low nibble, the mode above it (b-CAP guide).
 SLAVE_OFF = 0x000
@@ -58,7 +64,6 @@ class DensoArmConfig(BaseModel):
     host: str = Field(description="The RC8's address")
     port: int = Field(DEFAULT_PORT, ge=1, le=65535)
     timeout_s: float = Field(2.0, gt=0, description="Reply timeout of one b-CAP call")
-    move_timeout_s: float = Field(30.0, gt=0, description="Reply timeout of a Robot_Move")
     provider: str = PROVIDER
     machine: str = "localhost"
     robot_name: str = "Arm"
@@ -67,7 +72,7 @@ class DensoArmConfig(BaseModel):
     ext_accel_percent: float = Field(20.0, gt=0, le=100, description="ExtSpeed acceleration")
     ext_decel_percent: float = Field(20.0, gt=0, le=100, description="ExtSpeed deceleration")
     max_tool_speed_m_s: float = Field(
-        gt=0, description="The tool speed that a Robot_Move at Speed=100 means on this arm"
+        gt=0, description="Fastest tool speed a stream may command: faster points are refused"
     )
     base_origin_m: tuple[float, float, float] = Field(
         description="The robot base frame's origin in the table frame"
@@ -159,12 +164,17 @@ class DensoArm:
         self._session = _ControllerSession(
             config.host, config.port, config.timeout_s, config.provider, config.machine
         )
+        self._halt_session = _ControllerSession(
+            config.host, config.port, config.timeout_s, config.provider, config.machine
+        )
         self._robot: int | None = None
+        self._halt_robot: int | None = None
         self._taken = False
         self._motor_on = False
         self._in_slave_mode = False
         self._halt = threading.Event()
         self._state_lock = threading.Lock()
+        self._motion = threading.Lock()  # held while a stream runs
         yaw = math.radians(config.base_yaw_deg)
         # Columns: the base frame's axes written in the table frame.
         self._base_rotation = np.array(
@@ -189,12 +199,22 @@ class DensoArm:
         return [*map(float, xyz), *self.config.tool_orientation_deg, float(self.config.figure)]
 
     # lifecycle
+    @property
+    def is_connected(self) -> bool:
+        return self._robot is not None and self.client.connected
+
     def connect(self) -> None:
-        """ServiceStart, Controller_Connect, Controller_GetRobot, TakeArm, Motor on, ExtSpeed."""
+        """The halt connection (ServiceStart, Controller_Connect, Controller_GetRobot), then
+        the motion connection: the same, TakeArm, Motor on, ExtSpeed."""
         if self._robot is not None:
             return
         cfg, client = self.config, self.client
-        self._session.open()
+        self._open_halt_session()
+        try:
+            self._session.open()
+        except BcapException:
+            self._halt_session.close_quietly(self._halt_release_steps())
+            raise
         try:
             self._robot = client.controller_get_robot(self._session.controller, cfg.robot_name, "")
             client.robot_execute(self._robot, "TakeArm", [0, 0])
@@ -208,7 +228,24 @@ class DensoArm:
             )
         except BcapException:
             self._session.close_quietly(self._release_steps())
+            self._halt_session.close_quietly(self._halt_release_steps())
             raise
+
+    def _open_halt_session(self) -> None:
+        session = self._halt_session
+        session.open()
+        try:
+            self._halt_robot = session.client.controller_get_robot(
+                session.controller, self.config.robot_name, ""
+            )
+        except BcapException:
+            session.close_quietly(())
+            raise
+
+    def _halt_release_steps(self) -> list[tuple[bool, Callable[[], Any]]]:
+        robot, client = self._halt_robot, self._halt_session.client
+        self._halt_robot = None
+        return [(robot is not None, lambda: client.robot_release(robot))]
 
     def _release_steps(self) -> list[tuple[bool, Callable[[], Any]]]:
         robot, client = self._robot, self.client
@@ -222,8 +259,13 @@ class DensoArm:
         return steps
 
     def close(self) -> None:
-        """Leave slave mode, Motor off, GiveArm, Robot_Release, disconnect, ServiceStop."""
-        self._session.close(self._release_steps())
+        """Leave slave mode, Motor off, GiveArm, Robot_Release, disconnect, ServiceStop; then
+        the halt connection's Robot_Release, disconnect, ServiceStop. Both are closed even if
+        the first fails; the first failure is raised."""
+        try:
+            self._session.close(self._release_steps())
+        finally:
+            self._halt_session.close(self._halt_release_steps())
 
     def __enter__(self) -> DensoArm:
         self.connect()
@@ -256,35 +298,34 @@ class DensoArm:
             self.client.robot_execute(self._robot_handle(), "slvChangeMode", mode)
             self._in_slave_mode = on
 
-    def move_to(self, position: np.ndarray, speed: float) -> None:
-        """Robot_Move (PTP) to a table-frame point at ``speed`` m/s; blocks until reached."""
-        position = _checked_points(position, (3,))
-        if not 0 < speed <= self.config.max_tool_speed_m_s:
-            raise ValueError(
-                f"{self.name}: speed {speed} m/s is outside (0, {self.config.max_tool_speed_m_s}]"
-            )
-        robot = self._robot_handle()
-        self._set_slave_mode(False)
-        percent = max(0.1, round(100.0 * speed / self.config.max_tool_speed_m_s, 1))
-        self.client.robot_move(
-            robot,
-            MOVE_P,
-            [self.pose_for(position), "P", "@E"],
-            f"Speed={percent:g}",
-            timeout_s=self.config.move_timeout_s,
-        )
-
-    def stream(self, positions: np.ndarray) -> None:
+    def stream(self, positions: np.ndarray, guard: Guard | None = None) -> None:
         """Follow table-frame points (N, 3), one slvMove per controller cycle.
 
         Slave mode is entered on the first call and kept between calls, so that a trajectory
-        streamed in chunks runs without a pause; ``move_to``, ``halt`` and ``close`` leave it.
-        In the synchronous mode (the default) the controller's replies pace the stream; in the
-        asynchronous one the client sleeps to the cycle itself.
+        streamed in chunks runs without a pause; ``halt`` and ``close`` leave it. In the
+        synchronous mode (the default) the controller's replies pace the stream; in the
+        asynchronous one the client sleeps to the cycle itself. ``guard`` is called before
+        every slvMove (a resent point included); what it raises halts the arm, leaves slave
+        mode and propagates. A ``halt`` from another thread ends the stream before its next
+        point with ``ArmHaltedError``.
         """
         points = _checked_points(positions, (-1, 3))
+        speeds = np.linalg.norm(np.diff(points, axis=0), axis=1) / self.cycle_s
+        if speeds.size and speeds.max() > self.config.max_tool_speed_m_s:
+            raise ValueError(
+                f"{self.name}: a stream at {speeds.max():.2f} m/s between points exceeds "
+                f"max_tool_speed_m_s {self.config.max_tool_speed_m_s}"
+            )
         robot = self._robot_handle()
-        self._halt.clear()
+        with self._motion:
+            self._halt.clear()
+            try:
+                self._stream_points(robot, points, guard)
+            except ArmHaltedError:
+                self._leave_slave_mode_quietly()
+                raise
+
+    def _stream_points(self, robot: int, points: np.ndarray, guard: Guard | None) -> None:
         self._set_slave_mode(True)
         paced_by_controller = bool(self.config.slave_mode & SLAVE_MODE_SYNC)
         next_time = time.monotonic()
@@ -293,6 +334,14 @@ class DensoArm:
             for attempt in range(self.config.buffer_full_retries + 1):
                 if self._halt.is_set():
                     raise ArmHaltedError(f"{self.name} halted at point {index} of {len(points)}")
+                if guard is not None:
+                    try:
+                        guard()
+                    except BaseException:
+                        self._halt.set()
+                        self._send_halt_quietly()
+                        self._leave_slave_mode_quietly()
+                        raise
                 try:
                     self.client.robot_execute(robot, "slvMove", pose)
                     break
@@ -307,11 +356,34 @@ class DensoArm:
                 time.sleep(max(0.0, next_time - time.monotonic()))
 
     def halt(self) -> None:
-        """Stop now: end a stream in progress (from any thread), Robot_Halt, leave slave mode."""
+        """Stop now, from any thread: Robot_Halt on the halt connection, which no other call
+        holds, and a stream in progress ends before its next point (``ArmHaltedError``).
+
+        Slave mode is left here when no stream runs, and by the stream on its way out when
+        one does, so that ``halt`` never waits for the motion connection.
+        """
         self._halt.set()
-        robot = self._robot_handle()
-        self.client.robot_halt(robot, "")
-        self._set_slave_mode(False)
+        if self._halt_robot is None:
+            raise BcapConnectionError(f"{self.name} is not connected: call connect() first")
+        self._halt_session.client.robot_halt(self._halt_robot, "")
+        if self._motion.acquire(blocking=False):
+            try:
+                self._set_slave_mode(False)
+            finally:
+                self._motion.release()
+
+    def _send_halt_quietly(self) -> None:
+        try:
+            if self._halt_robot is not None:
+                self._halt_session.client.robot_halt(self._halt_robot, "")
+        except BcapException as exc:  # the guard's failure is the one to report
+            log.warning("%s: Robot_Halt failed: %s", self.name, exc)
+
+    def _leave_slave_mode_quietly(self) -> None:
+        try:
+            self._set_slave_mode(False)
+        except BcapException as exc:
+            log.warning("%s: leaving slave mode failed: %s", self.name, exc)
 
 
 def _checked_points(points: Any, shape: tuple[int, ...]) -> np.ndarray:
@@ -353,11 +425,8 @@ class DensoHandGripperConfig(BaseModel):
 
 
 class DensoHandGripper:
-    """A ``Gripper`` driven through RC8 hand-I/O variables.
-
-    ``connect()`` and ``disconnect()`` handle the b-CAP session (``close()`` is the
-    ``Gripper`` protocol's: it closes the fingers).
-    """
+    """A ``Gripper`` driven through RC8 hand-I/O variables; ``connect()`` and ``close()``
+    open and release the b-CAP session."""
 
     def __init__(self, config: DensoHandGripperConfig):
         self.config = config
@@ -370,6 +439,10 @@ class DensoHandGripper:
     @property
     def client(self) -> BcapClient:
         return self._session.client
+
+    @property
+    def is_connected(self) -> bool:
+        return bool(self._variables) and self.client.connected
 
     def connect(self) -> None:
         """Open the session and take a handle on each configured variable."""
@@ -398,7 +471,7 @@ class DensoHandGripper:
         self._variables = {}
         return steps
 
-    def disconnect(self) -> None:
+    def close(self) -> None:
         """Release the variables, disconnect the controller and stop the service."""
         self._session.close(self._release_steps())
 
@@ -407,7 +480,7 @@ class DensoHandGripper:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.disconnect()
+        self.close()
 
     def _handle(self, name: str) -> int:
         if name not in self._variables:
@@ -430,10 +503,11 @@ class DensoHandGripper:
         if cfg.settle_s > 0:
             time.sleep(cfg.settle_s)
 
-    def open(self) -> None:
+    def release(self) -> None:
+        """Open the fingers."""
         self._drive(closing=False)
 
-    def close(self) -> bool:
+    def grip(self) -> bool:
         """Close the fingers; True if the holding input says something is gripped."""
         self._drive(closing=True)
         return self.is_holding()

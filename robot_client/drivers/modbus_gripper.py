@@ -138,8 +138,8 @@ class GripperStatus:
 class ModbusGripper:
     """A Modbus TCP gripper; implements ``Gripper``.
 
-    ``close()`` closes the fingers (the ``Gripper`` protocol); the TCP connection is
-    opened on first use or by :meth:`connect` and closed by :meth:`disconnect`.
+    The TCP connection is opened on first use or by :meth:`connect` and closed by
+    :meth:`close`; :meth:`grip` closes the fingers and :meth:`release` opens them.
     """
 
     def __init__(self, config: ModbusGripperConfig) -> None:
@@ -160,7 +160,11 @@ class ModbusGripper:
                 f"{self.name}: cannot connect to Modbus gripper at {self._where()}"
             )
 
-    def disconnect(self) -> None:
+    @property
+    def is_connected(self) -> bool:
+        return bool(self._client.connected)
+
+    def close(self) -> None:
         self._client.close()
 
     def __enter__(self) -> ModbusGripper:
@@ -168,15 +172,15 @@ class ModbusGripper:
         return self
 
     def __exit__(self, *exc_info: object) -> None:
-        self.disconnect()
+        self.close()
 
     # -- Gripper ---------------------------------------------------------------------
 
-    def open(self) -> None:
+    def release(self) -> None:
         """Open to ``open_width_m`` and wait until the motion is done."""
         self._move(self.config.open_width_m)
 
-    def close(self) -> bool:
+    def grip(self) -> bool:
         """Close to ``close_width_m`` at ``grip_force_n``; True if an object is held."""
         return self._move(self.config.close_width_m).holding
 

@@ -11,7 +11,11 @@ one, ``interim_interval_s`` apart), ``reply_delay_s`` (a wait before each final 
 ``drop_after(n)`` (close the connection on the n-th next request, unanswered) and
 ``inject_hresult(name, hresult)`` (answer the next calls of a function or Robot_Execute
 command with that HRESULT instead of executing them). It has no kinematics: a P move sets
-the pose, a J move the joints, each leaving the other as it was.
+the pose, a J move the joints, each leaving the other as it was. A Robot_Move takes
+``move_duration_s`` (0: it answers at once); a Robot_Halt, on any connection, ends it early
+and the halted move leaves the pose as it was. Every request is stamped with its
+``time.monotonic()`` arrival, and ``events`` lists, stamped the same way, each move's start
+and end and each halt, so that a test can tell which came first.
 """
 
 from __future__ import annotations
@@ -75,6 +79,17 @@ class Call:
     serial: int
     command: str | None = None
     target: str | None = None
+    time: float = 0.0
+
+
+@dataclass(frozen=True)
+class Event:
+    """What the fake robot did, and when (``time.monotonic()``): ``move_start``,
+    ``move_end`` (``halted`` when a Robot_Halt ended it early) or ``halt``."""
+
+    kind: str
+    time: float
+    halted: bool = False
 
 
 class FakeRC8:
@@ -102,6 +117,9 @@ class FakeRC8:
         self.slave_mode = 0
         self.ext_speed: list[float] | None = None
         self.halts = 0
+        self.move_duration_s = 0.0
+        self.events: list[Event] = []
+        self._halt_signal = threading.Event()
         self._drop_countdown: int | None = None
         self._injected: dict[str, list[int]] = {}
         self._handles: dict[int, tuple[str, str]] = {}
@@ -178,6 +196,10 @@ class FakeRC8:
                 if c.function == function and (command is None or c.command == command)
             ]
 
+    def events_of(self, kind: str) -> list[Event]:
+        with self._lock:
+            return [e for e in self.events if e.kind == kind]
+
     def live_handles(self) -> dict[int, tuple[str, str]]:
         """Handles not yet released: handle → (kind, name)."""
         with self._lock:
@@ -232,13 +254,14 @@ class FakeRC8:
             _close(conn)
 
     def _answer(self, request: Packet) -> Packet:
+        received = time.monotonic()
         args = [a.to_python() for a in request.args]
         name = function_name(request.code)
         command = args[1] if request.code == FuncId.ROBOT_EXECUTE and len(args) > 1 else None
         with self._lock:
             entry = self._handles.get(args[0]) if args and isinstance(args[0], int) else None
             target = entry[1] if entry else None
-            self.calls.append(Call(name, args, request.serial, command, target))
+            self.calls.append(Call(name, args, request.serial, command, target, received))
             injected = self._injected.get(command or name)
             if injected:
                 return Packet(request.serial, to_signed_hresult(injected.pop(0)))
@@ -313,19 +336,33 @@ class FakeRC8:
             self._handle(args[0] if args else None, "robot")
             with self._lock:
                 self.halts += 1
+                self.events.append(Event("halt", time.monotonic()))
+                self._halt_signal.set()
             return _VOID
         if code == FuncId.ROBOT_MOVE:
             _arity(args, 4)
             self._handle(args[0], "robot")
             self._require_ready()
             kind, values = _parse_pose(args[2])
-            self._set_pose(kind, values)
+            if self._run_move():
+                self._set_pose(kind, values)
             return _VOID
         if code == FuncId.ROBOT_EXECUTE:
             _arity(args, 3)
             self._handle(args[0], "robot")
             return self._execute(args[1], args[2])
         raise _Refusal(E_NOTIMPL)
+
+    def _run_move(self) -> bool:
+        """Take ``move_duration_s``, or less if a Robot_Halt comes; True if it ran to the end."""
+        with self._lock:
+            duration = self.move_duration_s
+            self._halt_signal.clear()
+            self.events.append(Event("move_start", time.monotonic()))
+        halted = duration > 0 and self._halt_signal.wait(duration)
+        with self._lock:
+            self.events.append(Event("move_end", time.monotonic(), halted=halted))
+        return not halted
 
     def _require_ready(self) -> None:
         with self._lock:

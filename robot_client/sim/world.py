@@ -18,6 +18,7 @@ towards the robot, from which ncov is normalised.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -309,12 +310,13 @@ class SimWorld:
         return self.engine.grasp_force(gripper.vertex)
 
     # --- time ----------------------------------------------------------------------
-    def execute(self, traj: DualArmTrajectory) -> None:
+    def execute(self, traj: DualArmTrajectory, guard: Callable[[], None] | None = None) -> None:
         """Move both grippers along a trajectory, stepping the physics under it.
 
         The grippers follow the samples linearly interpolated at the engine's substep;
         fractions of a substep are carried over to the next call, so that a controller
-        cycle that is not a whole number of substeps keeps time.
+        cycle that is not a whole number of substeps keeps time. ``guard``, when given, is
+        called before each cycle; what it raises stops the grippers where that cycle starts.
         """
         held = [g for g in self.grippers.values() if g.vertex is not None]
         for gripper, path in (("left", traj.left), ("right", traj.right)):
@@ -376,6 +378,15 @@ class SimWorld:
         x = self.engine.positions
         tri = x[self.mesh.faces][:, :, :2]
         u, w = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+        if guard is not None:
+            for i in range(len(traj) - 1):
+                guard()
+                self.execute(
+                    DualArmTrajectory(
+                        dt=traj.dt, left=traj.left[i : i + 2], right=traj.right[i : i + 2]
+                    )
+                )
+            return
         area = 0.5 * np.abs(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0])
         face = rng.choice(len(tri), p=area / area.sum())
         u, v = rng.random(2)

@@ -220,7 +220,7 @@ def test_a_refused_port_gives_a_clear_error():
     closed.close()
     sensor = AtiRdtSensor(AtiSensorConfig(host="127.0.0.1", port=port, start_timeout_s=2.0))
     with pytest.raises(SensorUnreachableError, match="refused"):
-        sensor.start()
+        sensor.connect()
 
 
 def test_a_silent_peer_times_out_with_a_clear_error():
@@ -229,7 +229,7 @@ def test_a_silent_peer_times_out_with_a_clear_error():
         host, port = silent.getsockname()
         sensor = AtiRdtSensor(AtiSensorConfig(host=host, port=port, start_timeout_s=0.2))
         with pytest.raises(SensorUnreachableError, match=r"got 0 of 1 RDT records .* 0.2 s"):
-            sensor.start()
+            sensor.connect()
         assert silent.recv(64) == encode_request(RdtCommand.START_REALTIME)
 
 
@@ -240,14 +240,18 @@ def test_a_stream_that_ends_reports_how_many_records_came(fake):
             sensor.wait_for_records(5, timeout_s=0.2)
 
 
-def test_reading_before_start_is_an_error(fake):
+def test_reading_before_connect_is_an_error(fake):
     sensor = AtiRdtSensor(_config(fake))
-    with pytest.raises(AtiError, match=r"start\(\) first"):
+    assert isinstance(sensor, ForceTorqueSensor) and not sensor.is_connected
+    with pytest.raises(AtiError, match=r"connect\(\) first"):
         sensor.read()
-    sensor.start()
-    sensor.stop()
-    with pytest.raises(AtiError, match=r"start\(\) first"):
+    sensor.connect()
+    assert sensor.is_connected
+    sensor.close()
+    assert not sensor.is_connected
+    with pytest.raises(AtiError, match=r"connect\(\) first"):
         sensor.bias()
+    sensor.close()  # closing again is a no-op
 
 
 def test_config_rejects_impossible_values():

@@ -183,7 +183,12 @@ def test_basler_camera_opens_by_serial_and_grabs_rgb(pypylon):
     assert opened.device == "40012345"
     assert opened.ExposureTime.Value == 8000
     assert all(r.released for r in opened.results)
-    assert not opened.opened
+    assert not opened.opened and not camera.is_connected
+    with pytest.raises(CameraError, match=r"closed: call connect\(\) first"):
+        camera.capture()
+    camera.connect()
+    assert opened.opened and camera.is_connected
+    camera.close()
 
 
 def test_basler_camera_with_an_unknown_serial_is_a_clear_error(pypylon):

@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from robot_client.devices import Arm
+from robot_client.calibration import fit_homography
+from robot_client.cell import Cell, ThreadedExecutor
+from robot_client.devices import Arm, Wrench
 from robot_client.drivers.bcap import (
     E_BUF_FULL,
     E_CAO_OBJECT_NOTFOUND,
@@ -19,6 +21,8 @@ from robot_client.drivers.bcap import (
 )
 from robot_client.drivers.denso import ArmHaltedError, DensoArm, DensoArmConfig
 from robot_client.fakes.rc8 import PROVIDER, FakeRC8
+from robot_client.motion import plan_move
+from robot_client.safety import ForceAbort
 
 FIGURE = 5
 
@@ -35,7 +39,7 @@ def _config(rc8: FakeRC8, **overrides) -> DensoArmConfig:
         host=rc8.host,
         port=rc8.port,
         timeout_s=1.0,
-        max_tool_speed_m_s=1.0,
+        max_tool_speed_m_s=3.0,
         base_origin_m=(0.6, -0.2, 0.0),
         base_yaw_deg=90.0,
         figure=FIGURE,
@@ -57,19 +61,16 @@ def _names(calls) -> list[str]:
     return [c.command or c.function for c in calls]
 
 
-def test_connect_takes_the_arm_and_turns_the_motor_on(arm, rc8):
-    assert isinstance(arm, Arm)
-    assert _names(rc8.calls) == [
-        "ServiceStart",
-        "Controller_Connect",
-        "Controller_GetRobot",
-        "TakeArm",
-        "Motor",
-        "ExtSpeed",
-    ]
+SESSION = ["ServiceStart", "Controller_Connect", "Controller_GetRobot"]
+
+
+def test_connect_opens_the_halt_connection_then_takes_the_arm(arm, rc8):
+    assert isinstance(arm, Arm) and arm.is_connected
+    # the halt connection holds a robot handle only; the motion one takes the arm
+    assert _names(rc8.calls) == [*SESSION, *SESSION, "TakeArm", "Motor", "ExtSpeed"]
     assert rc8.calls[1].args[1] == PROVIDER
-    assert rc8.calls[2].args[1] == "Arm"
-    assert rc8.calls[4].args[2] == [1, 0]
+    assert rc8.calls[2].args[1] == "Arm" and rc8.calls[5].args[1] == "Arm"
+    assert rc8.calls[7].args[2] == [1, 0]
     assert rc8.arm_taken and rc8.motor_on
     assert rc8.ext_speed == [30.0, 20.0, 20.0]
 
@@ -80,20 +81,24 @@ def test_close_gives_everything_back_in_order(rc8):
     arm.stream(np.array([[0.6, -0.1, 0.3]]))
     start = len(rc8.calls)
     arm.close()
+    release = ["Robot_Release", "Controller_Disconnect", "ServiceStop"]
     assert _names(rc8.calls[start:]) == [
         "slvChangeMode",
         "Motor",
         "GiveArm",
-        "Robot_Release",
-        "Controller_Disconnect",
-        "ServiceStop",
+        *release,
+        *release,  # the halt connection
     ]
     assert rc8.calls[start].args[2] == 0
     assert rc8.calls[start + 1].args[2] == [0, 0]
     assert not rc8.arm_taken and not rc8.motor_on and rc8.slave_mode == 0
     assert rc8.live_handles() == {}
+    assert not arm.is_connected
     with pytest.raises(BcapConnectionError, match="left is not connected"):
         arm.tool_position()
+    with pytest.raises(BcapConnectionError, match="left is not connected"):
+        arm.halt()
+    arm.close()  # closing again is a no-op
 
 
 def test_tool_position_is_curpos_in_the_table_frame(arm, rc8):
@@ -107,28 +112,10 @@ def test_joints_are_curjnt_in_degrees(arm, rc8):
     np.testing.assert_array_equal(arm.joints(), [10.0, -20.0, 95.5, 0.0, 85.0, 3.0])
 
 
-def test_move_to_sends_a_base_frame_pose_with_the_speed_in_percent(arm, rc8):
-    arm.move_to(np.array([0.7, -0.2, 0.25]), speed=0.25)
-    (move,) = rc8.calls_to("Robot_Move")
-    values, kind, _ = move.args[2]
-    assert kind == "P"
-    np.testing.assert_allclose(values, [0.0, -100.0, 250.0, 180.0, 0.0, 180.0, FIGURE], atol=1e-9)
-    assert move.args[3] == "Speed=25"
-    np.testing.assert_allclose(rc8.pose[:3], [0.0, -100.0, 250.0], atol=1e-9)
-    np.testing.assert_allclose(arm.tool_position(), [0.7, -0.2, 0.25], atol=1e-12)
-
-
-def test_move_to_reads_through_interim_replies(arm, rc8):
-    rc8.interim_replies = 4
-    arm.move_to(np.array([0.6, -0.1, 0.3]), speed=0.1)
-    np.testing.assert_allclose(rc8.pose[:3], [100.0, 0.0, 300.0], atol=1e-9)
-
-
 def test_bad_moves_never_reach_the_controller(arm, rc8):
-    with pytest.raises(ValueError, match=r"speed 2\.0 m/s is outside"):
-        arm.move_to(np.array([0.6, -0.1, 0.3]), speed=2.0)
-    with pytest.raises(ValueError, match=r"shape \(3,\)"):
-        arm.move_to(np.array([0.6, -0.1]), speed=0.1)
+    # 4 cm in one 8 ms cycle is 5 m/s, over this arm's 3 m/s
+    with pytest.raises(ValueError, match=r"5\.00 m/s between points exceeds max_tool_speed"):
+        arm.stream(np.array([[0.6, -0.1, 0.3], [0.6, -0.06, 0.3]]))
     with pytest.raises(ValueError, match="finite"):
         arm.stream(np.array([[0.6, np.nan, 0.3]]))
     with pytest.raises(ValueError, match=r"shape \(N, 3\)"):
@@ -146,10 +133,6 @@ def test_stream_enters_slave_mode_once_and_sends_one_slvmove_per_point(arm, rc8)
     moves = rc8.calls_to("Robot_Execute", "slvMove")
     assert [m.args[2] for m in moves] == [arm.pose_for(p) for p in line]
     np.testing.assert_allclose(rc8.pose[:3], [200.0, 0.0, 300.0], atol=1e-9)
-    # a point-to-point move leaves slave mode first
-    arm.move_to(line[0], speed=0.1)
-    assert _names(rc8.calls[-2:]) == ["slvChangeMode", "Robot_Move"]
-    assert rc8.slave_mode == 0
 
 
 def test_stream_in_the_asynchronous_mode_paces_itself(rc8):
@@ -179,6 +162,75 @@ def test_buffer_full_beyond_the_retries_raises(rc8):
         with pytest.raises(BcapError) as info:
             arm.stream(np.array([[0.6, -0.1, 0.3]]))
         assert info.value.hresult == E_BUF_FULL
+
+
+def _in_thread(target):
+    outcome: list[BaseException] = []
+
+    def run():
+        try:
+            target()
+        except BaseException as exc:
+            outcome.append(exc)
+
+    thread = threading.Thread(target=run)
+    thread.start()
+    return thread, outcome
+
+
+def _wait_until(condition, timeout_s=30.0):
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.002)
+
+
+def test_a_halt_during_a_long_robot_move_does_not_wait_for_it(arm, rc8):
+    """A 3 s Robot_Move holds the motion connection; the halt goes out on its own."""
+    rc8.move_duration_s = 3.0
+    pose = [arm.pose_for(np.array([0.6, -0.1, 0.3])), "P", "@E"]
+    mover, outcome = _in_thread(lambda: arm.client.robot_move(arm._robot, 1, pose, "", 10.0))
+    _wait_until(lambda: rc8.events_of("move_start"))
+    arm.halt()
+    mover.join(timeout=30)
+    assert outcome == [] and not mover.is_alive()
+    (halt,) = rc8.events_of("halt")
+    (end,) = rc8.events_of("move_end")
+    # the controller got the halt while the arm moved, and the halt is what ended the move
+    # (a halt queued behind the move would arrive after its 3 s, on a finished move)
+    assert halt.time < end.time and end.halted
+    np.testing.assert_allclose(rc8.pose[:3], [350.0, 0.0, 450.0])  # stopped short of the goal
+
+
+def test_a_halt_stops_a_stream_within_one_cycle(arm, rc8):
+    points = np.linspace([0.6, -0.1, 0.3], [0.6, 0.1, 0.3], 375)  # 3 s at 8 ms
+    streamer, outcome = _in_thread(lambda: arm.stream(points))
+    _wait_until(lambda: len(rc8.calls_to("Robot_Execute", "slvMove")) >= 20)
+    arm.halt()
+    streamer.join(timeout=30)
+    assert len(outcome) == 1 and isinstance(outcome[0], ArmHaltedError)
+    (halt,) = rc8.calls_to("Robot_Halt")
+    after = [c for c in rc8.calls_to("Robot_Execute", "slvMove") if c.time > halt.time]
+    # at most the point already on its way when halt() ran
+    assert len(after) <= 1
+    assert rc8.slave_mode == 0
+
+
+def test_a_guard_that_refuses_halts_the_stream_before_the_next_point(arm, rc8):
+    points = np.linspace([0.6, -0.1, 0.3], [0.6, 0.0, 0.3], 100)
+    sent = lambda: len(rc8.calls_to("Robot_Execute", "slvMove"))  # noqa: E731
+
+    def guard():
+        if sent() >= 7:
+            raise RuntimeError("wrist force over the limit")
+
+    with pytest.raises(RuntimeError, match="wrist force"):
+        arm.stream(points, guard=guard)
+    assert sent() == 7
+    assert rc8.halts == 1 and rc8.slave_mode == 0
+    # the arm streams again afterwards
+    arm.stream(points[7:9])
+    assert sent() == 9
 
 
 def test_halt_from_another_thread_stops_a_stream(arm, rc8):
@@ -244,3 +296,67 @@ def test_the_config_refuses_what_cannot_work(rc8):
         _config(rc8, ext_speed_percent=150)
     with pytest.raises(ValidationError, match="extra"):
         _config(rc8, speeed=3)
+
+
+class _Stub:
+    """A gripper, sensor or camera that does nothing (only the arms matter here)."""
+
+    def __init__(self, name: str) -> None:
+        self.name, self.is_connected = name, True
+
+    def connect(self) -> None: ...
+    def close(self) -> None: ...
+    def bias(self) -> None: ...
+
+
+class _ForceAfter(_Stub):
+    """A wrist sensor that reads 40 N once ``rc8`` got ``points`` slvMoves."""
+
+    def __init__(self, name: str, rc8: FakeRC8, points: int) -> None:
+        super().__init__(name)
+        self.rc8, self.points, self.crossed_at = rc8, points, None
+
+    def read(self) -> Wrench:
+        over = len(self.rc8.calls_to("Robot_Execute", "slvMove")) >= self.points
+        if over and self.crossed_at is None:
+            self.crossed_at = time.monotonic()
+        return Wrench(0.0, 0.0, 40.0 if over else 0.0, 0.0, 0.0, 0.0)
+
+
+def test_a_cell_on_two_controllers_stops_both_arms_within_one_cycle_of_the_force_limit():
+    with FakeRC8() as left_rc8, FakeRC8() as right_rc8:
+        left = DensoArm(_config(left_rc8, name="left", base_origin_m=(0.3, -0.2, 0.0)))
+        right = DensoArm(_config(right_rc8, name="right", base_origin_m=(0.9, -0.2, 0.0)))
+        sensor = _ForceAfter("ft-left", left_rc8, points=30)
+        square = [[0, 0], [1, 0], [1, 1], [0, 1]]
+        cell = Cell(
+            left_arm=left,
+            right_arm=right,
+            left_gripper=_Stub("hand-left"),
+            right_gripper=_Stub("hand-right"),
+            left_ft=sensor,
+            right_ft=_ForceAfter("ft-right", left_rc8, points=10**9),
+            camera=_Stub("camera"),
+            calibration=fit_homography(square, square),
+            executor=ThreadedExecutor(left, right),
+        )
+        left.connect()
+        right.connect()
+        try:
+            lp, rp = left.tool_position(), right.tool_position()
+            ahead = np.array([0.0, 0.1, 0.0])
+            traj = plan_move(lp, rp, lp + ahead, rp + ahead, 0.1, left.cycle_s)
+            assert len(traj) > 100
+            with pytest.raises(ForceAbort, match=r"40\.0 N"):
+                cell.move(traj)
+        finally:
+            left.close()
+            right.close()
+    left_moves = left_rc8.calls_to("Robot_Execute", "slvMove")
+    right_moves = right_rc8.calls_to("Robot_Execute", "slvMove")
+    # the left arm got the point that raised the force and not one more; the right arm at
+    # most the point its thread was sending when the limit was read
+    assert len(left_moves) == 30
+    assert sum(c.time > sensor.crossed_at for c in left_moves) == 0
+    assert sum(c.time > sensor.crossed_at for c in right_moves) <= 1
+    assert left_rc8.halts >= 1 and right_rc8.halts >= 1

@@ -33,24 +33,24 @@ def gripper(rc8):
         yield gripper
 
 
-def test_close_drives_the_hand_outputs_and_reads_the_holding_input(gripper, rc8):
+def test_grip_drives_the_hand_outputs_and_reads_the_holding_input(gripper, rc8):
     assert isinstance(gripper, Gripper)
     rc8.set_variable("IO48", True)
-    assert gripper.close() is True
+    assert gripper.grip() is True
     assert rc8.variables["IO64"].value is True
     assert rc8.variables["IO65"].value is False
     # the open line drops before the close line rises
     assert _puts(rc8) == [("IO65", False), ("IO64", True)]
 
 
-def test_close_on_nothing_reports_not_holding(gripper, rc8):
-    assert gripper.close() is False
+def test_grip_on_nothing_reports_not_holding(gripper, rc8):
+    assert gripper.grip() is False
     assert gripper.is_holding() is False
 
 
-def test_open_drives_the_other_way(gripper, rc8):
-    gripper.close()
-    gripper.open()
+def test_release_drives_the_other_way(gripper, rc8):
+    gripper.grip()
+    gripper.release()
     assert rc8.variables["IO64"].value is False
     assert rc8.variables["IO65"].value is True
     assert _puts(rc8)[-2:] == [("IO64", False), ("IO65", True)]
@@ -59,18 +59,20 @@ def test_open_drives_the_other_way(gripper, rc8):
 def test_variable_names_and_the_holding_level_are_configurable(rc8):
     config = _config(rc8, close_variable="IO70", open_variable=None, holding_level=False)
     with DensoHandGripper(config) as gripper:
-        assert gripper.close() is True  # IO48 is off, and off means holding here
+        assert gripper.grip() is True  # IO48 is off, and off means holding here
         assert rc8.variables["IO70"].value is True
-        gripper.open()
+        gripper.release()
         assert rc8.variables["IO70"].value is False
     assert [c.args[1] for c in rc8.calls_to("Controller_GetVariable")] == ["IO70", "IO48"]
 
 
-def test_disconnect_releases_every_handle(rc8):
+def test_close_releases_every_handle(rc8):
     gripper = DensoHandGripper(_config(rc8))
     gripper.connect()
+    assert gripper.is_connected
     assert len(rc8.live_handles()) == 4  # the controller and three variables
-    gripper.disconnect()
+    gripper.close()
+    assert not gripper.is_connected
     assert rc8.live_handles() == {}
     assert [c.function for c in rc8.calls[-5:]] == [
         "Variable_Release",
@@ -80,7 +82,8 @@ def test_disconnect_releases_every_handle(rc8):
         "ServiceStop",
     ]
     with pytest.raises(BcapConnectionError, match="left-hand is not connected"):
-        gripper.close()
+        gripper.grip()
+    gripper.close()  # closing again is a no-op
 
 
 def test_a_variable_the_controller_lacks_fails_connect_cleanly(rc8):

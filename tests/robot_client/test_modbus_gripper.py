@@ -140,10 +140,10 @@ def _free_port() -> int:
         return probe.getsockname()[1]
 
 
-def test_open_reaches_the_open_width():
+def test_release_reaches_the_open_width():
     with GripperPeer() as peer, ModbusGripper(_config(peer.port)) as gripper:
-        assert isinstance(gripper, Gripper)
-        gripper.open()
+        assert isinstance(gripper, Gripper) and gripper.is_connected
+        gripper.release()
         status = gripper.status()
     assert status.width_m == pytest.approx(0.03)
     assert status.done and not status.holding
@@ -152,28 +152,28 @@ def test_open_reaches_the_open_width():
 
 def test_repeated_moves_finish_when_the_fingers_are_already_there():
     with GripperPeer(object_width_m=0.012) as peer, ModbusGripper(_config(peer.port)) as gripper:
-        gripper.open()
-        gripper.open()
-        assert gripper.close() is True
-        assert gripper.close() is True
+        gripper.release()
+        gripper.release()
+        assert gripper.grip() is True
+        assert gripper.grip() is True
     assert len(peer.forces) == 4
 
 
-def test_close_on_nothing_reports_empty():
+def test_grip_on_nothing_reports_empty():
     with GripperPeer() as peer, ModbusGripper(_config(peer.port)) as gripper:
-        gripper.open()
-        assert gripper.close() is False
+        gripper.release()
+        assert gripper.grip() is False
         assert gripper.is_holding() is False
         assert gripper.status().width_m == pytest.approx(0.0)
 
 
-def test_close_on_an_object_reports_holding_until_opened():
+def test_grip_on_an_object_reports_holding_until_released():
     with GripperPeer(object_width_m=0.012) as peer, ModbusGripper(_config(peer.port)) as gripper:
-        gripper.open()
-        assert gripper.close() is True
+        gripper.release()
+        assert gripper.grip() is True
         assert gripper.is_holding() is True
         assert gripper.status().width_m == pytest.approx(0.012)
-        gripper.open()
+        gripper.release()
         assert gripper.is_holding() is False
 
 
@@ -183,7 +183,7 @@ def test_feedback_from_input_registers():
     with GripperPeer() as peer:
         config = _config(peer.port, registers=registers)
         with ModbusGripper(config) as gripper:
-            gripper.open()
+            gripper.release()
             assert gripper.status().width_m == pytest.approx(0.03)
 
 
@@ -191,7 +191,7 @@ def test_a_fault_bit_raises():
     with GripperPeer() as peer, ModbusGripper(_config(peer.port)) as gripper:
         peer.fault = True
         with pytest.raises(GripperFaultError, match="fault"):
-            gripper.close()
+            gripper.grip()
 
 
 def test_a_motion_that_never_finishes_times_out():
@@ -201,7 +201,7 @@ def test_a_motion_that_never_finishes_times_out():
             gripper,
             pytest.raises(GripperTimeoutError, match=r"30.0 mm did not finish within 0.2 s"),
         ):
-            gripper.open()
+            gripper.release()
 
 
 def test_a_modbus_exception_response_is_a_clear_error():
@@ -220,15 +220,15 @@ def test_a_refused_connection_is_a_clear_error():
     with pytest.raises(GripperConnectionError, match="cannot connect"):
         gripper.connect()
     with pytest.raises(GripperConnectionError, match="failed"):
-        gripper.close()
+        gripper.grip()
 
 
 def test_a_connection_that_drops_is_a_clear_error():
     with GripperPeer() as peer, ModbusGripper(_config(peer.port)) as gripper:
-        gripper.open()
+        gripper.release()
         peer.shutdown()
         with pytest.raises(GripperConnectionError, match=r"127\.0\.0\.1"):
-            gripper.close()
+            gripper.grip()
 
 
 def test_a_peer_that_never_answers_is_a_clear_error():

@@ -39,21 +39,25 @@ class RecordingArm:
         self.halted = 0
         self.fail_after = fail_after
         self.lock = threading.Lock()
+        self.is_connected = False
 
     def connect(self) -> None:
-        pass
+        self.is_connected = True
 
     def close(self) -> None:
-        pass
+        self.is_connected = False
 
     def tool_position(self) -> np.ndarray:
         return self.position.copy()
 
-    def move_to(self, position, speed) -> None:
-        self.stream(np.asarray([position], dtype=float))
-
-    def stream(self, positions: np.ndarray) -> None:
+    def stream(self, positions: np.ndarray, guard=None) -> None:
         for p in positions:
+            if guard is not None:
+                try:
+                    guard()
+                except BaseException:
+                    self.halt()
+                    raise
             if self.fail_after is not None and len(self.received) >= self.fail_after:
                 raise ConnectionResetError("controller dropped the connection")
             with self.lock:
@@ -73,12 +77,19 @@ class FakeGripper:
         self.grips = grips
         self.lets_go = lets_go
         self.holding = False
+        self.is_connected = False
 
-    def open(self) -> None:
+    def connect(self) -> None:
+        self.is_connected = True
+
+    def close(self) -> None:
+        self.is_connected = False
+
+    def release(self) -> None:
         if self.lets_go:
             self.holding = False
 
-    def close(self) -> bool:
+    def grip(self) -> bool:
         self.holding = self.grips
         return self.holding
 
@@ -96,17 +107,18 @@ class FakeShirtSensor:
         self.extra_n = extra_n
         self.offset = 0.0
         self.biased = 0
+        self.is_connected = False
 
     def raw(self) -> float:
         left, right = (arm.tool_position() for arm in self.arms)
         width = float(np.linalg.norm((right - left)[:2]))
         return 2.0 + max(0.0, width - self.garment_width_m) * 25.0 + self.extra_n
 
-    def start(self) -> None:
-        pass
+    def connect(self) -> None:
+        self.is_connected = True
 
-    def stop(self) -> None:
-        pass
+    def close(self) -> None:
+        self.is_connected = False
 
     def bias(self) -> None:
         self.biased += 1
@@ -118,6 +130,13 @@ class FakeShirtSensor:
 
 class FakeCamera:
     name = "camera"
+    is_connected = False
+
+    def connect(self) -> None:
+        self.is_connected = True
+
+    def close(self) -> None:
+        self.is_connected = False
 
     def capture(self) -> np.ndarray:
         return np.zeros((8, 8, 3), np.uint8)
@@ -242,17 +261,20 @@ def test_a_force_over_the_limit_stops_the_arms_before_they_move():
     assert left.halted and right.halted
 
 
-def test_a_force_rising_while_moving_aborts_between_chunks():
-    cell, left, right = make_cell(force_check_cycles=10)
+def test_a_force_rising_while_moving_stops_the_arms_within_one_cycle():
+    cell, left, right = make_cell()
     # moving apart; unbiased, the sensor reads 2 N of shirt weight plus 25 N/m beyond 0.5 m
     traj = straight((0.0, 0.0, 0.3), (1.15, 0.0, 0.3), speed=0.3)
     cell.limits = LIMITS.model_copy(update={"force_abort_n": 5.0})
     with pytest.raises(ForceAbort):
         cell.move(traj)
     width = np.linalg.norm(right.position - left.position)
-    # stopped within one chunk of the 5 N width: 0.5 + (5 - 2) / 25 = 0.62 m
-    assert 0.62 <= width < 0.62 + 2 * 10 * CYCLE * 0.3 * 15 / 8 + 1e-6
-    assert len(left.received) < len(traj)
+    # the 5 N width is 0.5 + (5 - 2) / 25 = 0.62 m; each arm moves at most 0.3 m/s, and
+    # each sent at most one point past it (the other arm's thread may have crossed it)
+    one_cycle = 0.3 * CYCLE
+    assert 0.62 <= width <= 0.62 + 2 * 2 * one_cycle + 1e-9
+    assert len(left.received) < len(traj) - 1
+    assert left.halted and right.halted
 
 
 def test_a_device_error_halts_the_other_arm():
@@ -384,10 +406,10 @@ def test_the_executor_streams_both_arms_at_once():
     barrier = threading.Barrier(2, timeout=10)
 
     class LockstepArm(RecordingArm):
-        def stream(self, positions):
+        def stream(self, positions, guard=None):
             for p in positions:
                 barrier.wait()
-                super().stream([p])
+                super().stream([p], guard)
 
     left, right = LockstepArm("left", (0.3, 0, 0.3)), LockstepArm("right", (0.9, 0, 0.3))
     traj = straight((0.3, 0.1, 0.3), (0.9, 0.1, 0.3))
