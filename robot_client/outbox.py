@@ -6,10 +6,14 @@ service is unreachable the entries wait, and ``flush`` replays them in the order
 were written, on the next call or after a restart of the process (the file is simply
 reopened). Replays are safe because every write is idempotent on the service: trials
 carry a client-chosen id, a step with the same index and body answers 200, a second
-close answers ``already_closed``. A write the service refuses (4xx) is kept, marked
-rejected with the service's reason, for an operator to read; it never blocks the queue.
-A refused API key (401, 403) is not the write's fault: the flush stops with that error
-and every entry stays pending for a run with the right key.
+close answers ``already_closed``. What counts as "unreachable" and "refused" is the
+client's error contract (``robot_client.service_client``): a transient problem (the
+service's database or storage unavailable, a write that raced another) leaves the entry
+pending like a refused connection, and the flush stops there; a write the service refuses
+for good (``ServiceRejected``) is kept, marked rejected with the service's reason, for an
+operator to read; it never blocks the queue. A refused API key (401, 403) is not the
+write's fault: the flush stops with that error and every entry stays pending for a run
+with the right key.
 """
 
 from __future__ import annotations
@@ -68,6 +72,7 @@ class FlushResult:
     remaining: int = 0
     rejected: list[str] = field(default_factory=list)
     error: str | None = None  # why delivery stopped, when it did
+    retry_after: float | None = None  # the service's Retry-After when it stopped delivery
 
     @property
     def complete(self) -> bool:
@@ -181,6 +186,7 @@ class Outbox:
                 self._sql("UPDATE entries SET error = ? WHERE seq = ?", (str(exc), seq))
                 result.remaining = len(entries) - position
                 result.error = str(exc)
+                result.retry_after = exc.retry_after
                 return result
             except ServiceRejected as exc:
                 if exc.status in (401, 403):

@@ -213,9 +213,10 @@ def install(app: FastAPI) -> None:
         return problem_response(
             request,
             409,
-            "Conflict",
+            "Write conflict",
             "a concurrent request wrote the same record; nothing was stored by this one: retry it",
-            "conflict",
+            "write-conflict",
+            headers={"Retry-After": "1"},
         )
 
     @app.exception_handler(OperationalError)

@@ -40,6 +40,20 @@ def make_client(handler, **kwargs) -> ServiceClient:
     return ServiceClient("http://sis.test/", transport=httpx.MockTransport(handler), **kwargs)
 
 
+def problem(status: int, kind: str, detail: str = "", retry_after: str | None = None):
+    """An answer shaped as ``service.api.problems`` writes it."""
+    headers = {"content-type": "application/problem+json"}
+    if retry_after is not None:
+        headers["retry-after"] = retry_after
+    body = {
+        "type": f"https://sis.invalid/problems/{kind}",
+        "title": kind.replace("-", " ").capitalize(),
+        "status": status,
+        "detail": detail or kind,
+    }
+    return httpx.Response(status, json=body, headers=headers)
+
+
 def test_grasp_sends_a_png_with_the_form_fields_and_the_key():
     seen = {}
 
@@ -79,18 +93,114 @@ def test_grasp_candidates_is_a_json_body():
     assert seen["json"] == {"candidates": candidates, "policy": "sis", "cell": "sim"}
 
 
-def test_503_on_grasp_means_no_detector_and_is_not_retried():
+def test_detector_not_available_means_no_detector_and_is_not_retried():
     calls = []
 
     def handler(request: httpx.Request) -> httpx.Response:
         calls.append(request.url.path)
-        return httpx.Response(
-            503, json={"title": "Detector not available", "detail": "set SIS_SLE_MODEL"}
-        )
+        return problem(503, "detector-not-available", "set SIS_SLE_MODEL")
 
     with make_client(handler) as client, pytest.raises(NoDetector, match="set SIS_SLE_MODEL"):
         client.grasp(np.zeros((4, 4, 3), np.uint8))
     assert calls == ["/v1/grasp"]
+
+
+@pytest.mark.parametrize("kind", ["database-unavailable", "storage-unavailable", "service-busy"])
+def test_a_503_of_another_type_on_grasp_is_retried_and_never_no_detector(kind):
+    answers = iter([problem(503, kind, retry_after="2"), httpx.Response(200, json=GRASP)])
+    waits = []
+    with make_client(lambda request: next(answers), sleep=waits.append) as client:
+        assert client.grasp(np.zeros((4, 4, 3), np.uint8)).csst == ("shoulder", "dotted")
+    assert waits == [2.0]  # the answer's Retry-After (no jitter with backoff_s=0)
+
+    def down(request: httpx.Request) -> httpx.Response:
+        return problem(503, kind, "nothing was stored: retry later", retry_after="5")
+
+    with (
+        make_client(down, retries=2, sleep=waits.append) as client,
+        pytest.raises(ServiceUnreachable, match=r"retry later \(after 3 attempts\)") as info,
+    ):
+        client.grasp(np.zeros((4, 4, 3), np.uint8))
+    assert not isinstance(info.value, NoDetector)
+    assert info.value.problem_type == kind and info.value.retry_after == 5.0
+
+
+def test_retry_after_is_capped_and_jittered_and_plain_backoff_is_full_jitter():
+    waits = []
+
+    def down(request: httpx.Request) -> httpx.Response:
+        return problem(503, "database-unavailable", retry_after="600")
+
+    with (
+        make_client(down, retries=3, backoff_s=0.5, max_retry_after_s=4.0, sleep=waits.append) as c,
+        pytest.raises(ServiceUnreachable),
+    ):
+        c.get_trial("t1")
+    assert len(waits) == 3 and all(4.0 <= w <= 4.5 for w in waits)
+    assert len(set(waits)) > 1  # jitter: replicas of the robot do not come back in step
+
+    waits.clear()
+
+    def refused(request: httpx.Request) -> httpx.Response:
+        raise httpx.ConnectError("connection refused")
+
+    with (
+        make_client(refused, retries=40, backoff_s=0.5, max_backoff_s=8.0, sleep=waits.append) as c,
+        pytest.raises(ServiceUnreachable),
+    ):
+        c.get_trial("t1")
+    # each wait is drawn from 0..min(8, 0.5 * 2**n): full jitter, exponential, capped
+    assert all(0 <= w <= min(8.0, 0.5 * 2**n) for n, w in enumerate(waits, start=1))
+    assert max(waits) > 4.0 and len(set(waits)) == len(waits)
+
+
+def test_retry_after_as_an_http_date_is_honoured():
+    from datetime import UTC, datetime, timedelta
+    from email.utils import format_datetime
+
+    when = format_datetime(datetime.now(UTC) + timedelta(seconds=30), usegmt=True)
+    answers = iter(
+        [problem(503, "database-unavailable", retry_after=when), httpx.Response(200, json=GRASP)]
+    )
+    waits = []
+    with make_client(lambda request: next(answers), sleep=waits.append) as client:
+        client.grasp_candidates({"segments": [], "crossings": []})
+    assert len(waits) == 1 and 25.0 <= waits[0] <= 30.0
+
+
+def test_a_write_race_409_is_retried_and_a_differing_step_409_is_not():
+    answers = iter(
+        [
+            problem(409, "write-conflict", "a concurrent request wrote the same record", "1"),
+            httpx.Response(201, json={"index": 2}),
+        ]
+    )
+    waits = []
+    with make_client(lambda request: next(answers), sleep=waits.append) as client:
+        assert client.post_step("t1", StepRecord(index=2)) == 201
+    assert waits == [1.0]
+
+    calls = []
+
+    def differs(request: httpx.Request) -> httpx.Response:
+        calls.append(1)
+        return problem(409, "conflict", "step 2 is stored with another body")
+
+    with make_client(differs) as client, pytest.raises(ServiceRejected, match="another body"):
+        client.post_step("t1", StepRecord(index=2))
+    assert len(calls) == 1
+
+
+def test_a_service_without_segmentation_is_rejected_at_once():
+    calls = []
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        calls.append(1)
+        return problem(503, "segmentation-not-available", "install the sam extra")
+
+    with make_client(handler) as client, pytest.raises(ServiceRejected, match="sam extra"):
+        client.coverage(np.zeros((4, 4, 3), np.uint8))
+    assert len(calls) == 1
 
 
 def test_a_4xx_is_rejected_with_the_problem_detail_at_once():

@@ -35,10 +35,24 @@ class IdempotentService:
         self.images: list[bytes] = []
         self.down = False
         self.lose_next_response = False
+        self.races = 0  # answer this many writes with the service's write-race 409
 
     def handle(self, request: httpx.Request) -> httpx.Response:
         if self.down:
             raise httpx.ConnectError("connection refused", request=request)
+        if self.races:
+            self.races -= 1
+            self.requests.append((request.url.path, "race"))
+            return httpx.Response(
+                409,
+                json={
+                    "type": "https://sis.invalid/problems/write-conflict",
+                    "title": "Write conflict",
+                    "status": 409,
+                    "detail": "a concurrent request wrote the same record; retry it",
+                },
+                headers={"content-type": "application/problem+json", "retry-after": "1"},
+            )
         if request.url.path.endswith("/images"):
             self.requests.append((request.url.path, ""))
             self.images.append(request.content)
@@ -202,6 +216,31 @@ def test_a_conflicting_step_is_rejected_with_the_reason(tmp_path, service, clien
     assert result.delivered == 4
     assert "409" in result.rejected[0]
     assert service.trials[trial_id]["steps"][1]["ncov"] == 0.5
+
+
+def test_a_write_race_is_retried_and_never_filed_as_rejected(tmp_path, service):
+    waits = []
+    with (
+        Outbox(tmp_path / "o.sqlite3") as outbox,
+        ServiceClient(
+            "http://sis.test",
+            transport=httpx.MockTransport(service.handle),
+            retries=1,
+            backoff_s=0.0,
+            sleep=waits.append,
+        ) as client,
+    ):
+        trial_id = fill(outbox)
+        service.races = 1  # one race: the client's retry gets through
+        assert outbox.flush(client).delivered == 4
+        outbox.post_step(trial_id, step(3))
+        service.races = 2  # more races than the client retries: the step waits
+        result = outbox.flush(client)
+        assert result.rejected == [] and outbox.rejected() == []
+        assert result.remaining == 1 and "409" in result.error and result.retry_after == 1.0
+        assert outbox.flush(client).complete  # the next flush delivers it
+    assert waits == [1.0, 1.0]  # each retry after the race's Retry-After
+    assert sorted(service.trials[trial_id]["steps"]) == [1, 2, 3]
 
 
 def test_a_file_that_is_not_an_outbox_is_refused(tmp_path):

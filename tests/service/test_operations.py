@@ -165,3 +165,5 @@ def test_a_race_on_the_same_step_is_a_409_not_a_500(client, monkeypatch):
         },
     )
     assert r.status_code == 409 and "retry" in r.json()["detail"]
+    # a type of its own, so that a client retries it (a step that differs is "conflict")
+    assert r.json()["type"].endswith("/write-conflict") and r.headers["retry-after"] == "1"
