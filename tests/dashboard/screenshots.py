@@ -4,7 +4,10 @@
 
 fills a fresh service (in a temporary folder) through its API with a few dozen trials
 (human demonstrations, then robot trials of three policies, some failed), and writes
-``dashboard.png``, ``dashboard-history.png`` (the slider on an early version) and
+``dashboard.png``, ``dashboard-history.png`` (the slider on an early version),
+``dashboard-step-enlarged.png`` (a step image enlarged with its seam-map overlay),
+``dashboard-800px.png`` (the page in a window 800 px wide), ``api-docs-offline.png``
+(``/docs`` with every request outside the service refused) and
 ``dashboard-demonstration.png`` (a step being recorded, no detector installed). The
 step images are drawn shirts (tests/dashboard/fill.py), not camera photographs.
 """
@@ -121,13 +124,52 @@ def main() -> None:
                     page.keyboard.press("ArrowRight")
                 page.locator("#matrix-panel").screenshot(path=args.out / "dashboard-history.png")
 
+                # a step image enlarged, its seam-map laid over it
+                page.locator("#trials button.thumb:not([disabled])").first.click()
+                page.locator("#image-dialog svg[data-kind=image] image.base").wait_for(
+                    state="attached"
+                )
+                page.check("#dialog-overlay")
+                page.wait_for_timeout(500)
+                page.screenshot(path=args.out / "dashboard-step-enlarged.png")
+                page.click("#image-dialog-close")
+
+                narrow = browser.new_context(viewport={"width": 800, "height": 1100})
+                narrow.add_init_script(f"sessionStorage.setItem('sis-api-key', {KEY!r});")
+                small = narrow.new_page()
+                small.goto(service.url + "/dashboard")
+                small.wait_for_selector("#compare-table tr")
+                small.wait_for_timeout(2500)
+                small.screenshot(path=args.out / "dashboard-800px.png", full_page=True)
+                narrow.close()
+
+                offline = browser.new_context(viewport={"width": 1280, "height": 1000})
+                outside = []
+
+                def local_only(route, outside=outside):
+                    if route.request.url.startswith(service.url + "/"):
+                        route.continue_()
+                    else:
+                        outside.append(route.request.url)
+                        route.abort()
+
+                offline.route("**/*", local_only)
+                docs = offline.new_page()
+                docs.goto(service.url + "/docs")
+                docs.wait_for_selector(".opblock-summary-path")
+                docs.wait_for_timeout(500)
+                docs.screenshot(path=args.out / "api-docs-offline.png")
+                offline.close()
+                if outside:
+                    raise RuntimeError(f"/docs asked for {outside}")
+
                 page.goto(service.url + "/dashboard/demonstration")
                 scene = shirt_scene(3, spread=0.55, width=960, height=720, colour=(52, 74, 140))
                 image = Path(data_dir) / "camera.png"
                 image.write_bytes(scene.image_png)
                 page.set_input_files("#image-file", str(image))
                 page.wait_for_function(
-                    "() => document.getElementById('detector-status').textContent.includes('not')"
+                    "() => document.getElementById('detector-status').textContent.includes('seam detector')"
                 )
                 box = page.locator("#stage-svg").bounding_box()
                 for x, y in (scene.points["shoulder"][0], scene.points["bottom_hem"][1]):
