@@ -49,7 +49,7 @@ def _show(args: argparse.Namespace) -> int:
     from robot_client.sim.dataset import WorldSource, episode_camera
     from robot_client.sim.labels import scene_labels
     from robot_client.sim.render import render_scene
-    from robot_client.sim.show import show_picture
+    from robot_client.sim.show import framing_camera, show_picture
 
     rng = np.random.default_rng(args.seed)
     source = WorldSource(shoulder_share=1.0)  # "after one fling" shows a good fling
@@ -57,7 +57,7 @@ def _show(args: argparse.Namespace) -> int:
     flat, _ = source.flat(mesh)
     centre = (flat[:, :2].min(axis=0) + flat[:, :2].max(axis=0)) / 2
     look = sample_appearance(mesh, rng, tuple(centre))
-    camera = episode_camera(centre, rng)
+    episode_camera(centre, rng)  # drawn as an episode draws it, so a seed keeps its scene
     if args.state == "flat":
         positions = flat
     else:
@@ -65,6 +65,7 @@ def _show(args: argparse.Namespace) -> int:
         _, positions, _ = next(states)
         if args.state == "fling":
             _, positions, _ = next(states)
+    camera = framing_camera(positions)  # the whole garment in view, wherever it lies
     render = render_scene(mesh, positions, camera, look, args.imgsz)
     labels = scene_labels(mesh, positions, render)
     args.out.parent.mkdir(parents=True, exist_ok=True)
