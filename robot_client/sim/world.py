@@ -6,7 +6,9 @@ under a table point and carry it kinematically. It executes dual-arm trajectorie
 implements the ``DualArmExecutor`` protocol of ``robot_client.cell``), simulates the wrist
 F/T sensors from the constraint force at the grasped vertices, and runs the paper's two
 primitives (Sec. V-A) from the planners and the parameters of the real cell: Randomize
-(grasp a random garment point, lift to 0.78 m, release, repeat until ncov < 0.4) and
+(grasp a random garment point, lift to about 0.78 m, release, repeat until ncov < 0.4;
+the height, release point, the garment's turn and the release itself vary from drop to
+drop, so that no two seeds give one state) and
 Grasp&Fling (lift, stretch until 0.8 N or the width cap, quintic fling and lay-down,
 release, settle). It also measures the true coverage of the current state, the area of
 the union of the triangles projected on the table, by sampling pixel centres on a fine
@@ -36,7 +38,7 @@ from robot_client.motion import (
 )
 from robot_client.params import FlingParams, PrimitiveParams, RandomizeParams
 from robot_client.sim.engine import ClothEngine, PbdEngine, PbdParams
-from robot_client.sim.garments import GarmentSpec, build_garment
+from robot_client.sim.garments import GarmentSpec, _right_half, build_garment
 from robot_client.sim.mesh import GarmentMesh
 
 Side = Literal["left", "right"]
@@ -61,6 +63,29 @@ class SimWorldConfig(BaseModel):
     cycle_s: float = Field(0.008, gt=0, description="The arms' controller cycle")
     force_bias_hold_s: float = Field(0.3, ge=0, description="Hold before biasing the F/T sensors")
     coverage_cell_m: float = Field(0.0025, gt=0, description="Grid cell of the coverage estimate")
+    randomize_height_spread_m: float = Field(
+        0.06,
+        ge=0,
+        description="Randomize releases at the lift height ± this (uniform): a hand-held or "
+        "repeated drop is never from exactly one height",
+    )
+    randomize_release_spread_m: float = Field(
+        0.04, ge=0, description="Standard deviation of the release point around its place, m"
+    )
+    randomize_twist: bool = Field(
+        True,
+        description="Randomize turns the hanging garment about the vertical through the "
+        "gripper by a uniform random angle before the release (the wrist's orientation)",
+    )
+    release_noise_m_s: float = Field(
+        0.03,
+        ge=0,
+        description="Opening a gripper gives the fabric a random velocity (standard deviation, "
+        "m/s): a common part and half as much per vertex, as fingers that open unevenly",
+    )
+    grasp_noise_m: float = Field(
+        0.004, ge=0, description="Standard deviation of where a gripper lands around its point"
+    )
     primitives: PrimitiveParams = PrimitiveParams()
 
     @property
@@ -145,6 +170,27 @@ def coverage_area(mesh: GarmentMesh, positions: np.ndarray, cell_m: float = 0.00
     return float(covered.sum()) * cell_m * cell_m
 
 
+def cuff_corners(mesh: GarmentMesh) -> tuple[int, int]:
+    """The two front-panel vertices at the corners of the garment's right cuff.
+
+    A garment without sleeves (a tank top) gives the two ends of its right armhole edge
+    instead (the armpit and the strap). Two points on one sleeve: a poor grasp pair.
+    """
+    spec = GarmentSpec(**mesh.spec)
+    key = _right_half(spec)
+    shoulder = max(
+        (c.vertex for c in mesh.crossings if c.type == "shoulder"), key=lambda v: mesh.uv[v, 0]
+    )
+    offset = mesh.uv[shoulder] - key["shoulder"]  # pattern frame to uv (the centring)
+    names = ("cuff_top", "cuff_bottom") if "cuff_top" in key else ("armpit", "shoulder")
+    front = np.unique(mesh.faces[mesh.face_panel == 0])
+    a, b = (
+        int(front[np.linalg.norm(mesh.uv[front] - (key[name] + offset), axis=1).argmin()])
+        for name in names
+    )
+    return a, b
+
+
 class SimWorld:
     """One garment on the table of the simulated cell, with two grippers."""
 
@@ -225,7 +271,7 @@ class SimWorld:
             raise ValueError(f"no gripper {side!r}; the grippers are 'left' and 'right'")
         return self.grippers[side]
 
-    def grasp(self, side: Side, xy=None) -> GraspResult:
+    def grasp(self, side: Side, xy=None, rng: np.random.Generator | None = None) -> GraspResult:
         """Close a gripper on the topmost fabric within the grasp radius of a table point.
 
         With ``xy`` the gripper is brought down onto the fabric there; without it, it
@@ -233,6 +279,8 @@ class SimWorld:
         by more than ``grasp_height_tolerance_m``. Among the vertices within the radius,
         the top layer (within half a self-collision distance of the highest) is kept, then
         the one nearest the point: a gripper pinching from above takes the top layer.
+        A gripper brought to ``xy`` lands ``grasp_noise_m`` (standard deviation) off it,
+        drawn from ``rng`` (the world's own by default).
         """
         gripper = self._gripper(side)
         if gripper.vertex is not None:
@@ -243,6 +291,9 @@ class SimWorld:
         point = gripper.position[:2] if at_gripper else np.asarray(xy, dtype=float)
         if point.shape != (2,) or not np.all(np.isfinite(point)):
             raise ValueError(f"a grasp point must be a finite (x, y) in metres, got {xy!r}")
+        if not at_gripper and self.config.grasp_noise_m > 0:
+            rng = self.rng if rng is None else rng
+            point = point + rng.normal(0.0, self.config.grasp_noise_m, 2)
         x = self.engine.positions
         dist = np.linalg.norm(x[:, :2] - point, axis=1)
         near = np.nonzero(dist <= self.grasp_radius_m)[0]
@@ -291,11 +342,22 @@ class SimWorld:
         self.engine.grasp(vertex)
         return GraspResult(True, vertex=vertex)
 
-    def release(self, side: Side) -> None:
-        """Open a gripper; opening an empty gripper does nothing."""
+    def release(self, side: Side, rng: np.random.Generator | None = None) -> None:
+        """Open a gripper; opening an empty gripper does nothing.
+
+        The fabric gets a random velocity of ``release_noise_m_s`` (drawn from ``rng``, the
+        world's own by default): one vector for the whole garment and half as much per
+        vertex, so that no two releases are alike.
+        """
         gripper = self._gripper(side)
         if gripper.vertex is not None:
             self.engine.release(gripper.vertex)
+            sigma = self.config.release_noise_m_s
+            if sigma > 0:
+                rng = self.rng if rng is None else rng
+                v = self.engine.velocities
+                v += rng.normal(0.0, sigma, 3) + rng.normal(0.0, sigma / 2, v.shape)
+                self.engine.set_state(self.engine.positions, v)
         gripper.vertex = None
         gripper.offset = None
 
@@ -318,6 +380,15 @@ class SimWorld:
         cycle that is not a whole number of substeps keeps time. ``guard``, when given, is
         called before each cycle; what it raises stops the grippers where that cycle starts.
         """
+        if guard is not None:
+            for i in range(len(traj) - 1):
+                guard()
+                self.execute(
+                    DualArmTrajectory(
+                        dt=traj.dt, left=traj.left[i : i + 2], right=traj.right[i : i + 2]
+                    )
+                )
+            return
         held = [g for g in self.grippers.values() if g.vertex is not None]
         for gripper, path in (("left", traj.left), ("right", traj.right)):
             jump = float(np.linalg.norm(path[0] - self.grippers[gripper].position))
@@ -378,21 +449,20 @@ class SimWorld:
         x = self.engine.positions
         tri = x[self.mesh.faces][:, :, :2]
         u, w = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-        if guard is not None:
-            for i in range(len(traj) - 1):
-                guard()
-                self.execute(
-                    DualArmTrajectory(
-                        dt=traj.dt, left=traj.left[i : i + 2], right=traj.right[i : i + 2]
-                    )
-                )
-            return
         area = 0.5 * np.abs(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0])
         face = rng.choice(len(tri), p=area / area.sum())
         u, v = rng.random(2)
         if u + v > 1:
             u, v = 1 - u, 1 - v
         return tri[face, 0] + u * (tri[face, 1] - tri[face, 0]) + v * (tri[face, 2] - tri[face, 0])
+
+    def _turn_about_gripper(self, side: Side, angle: float) -> None:
+        """Turn the garment hanging from one gripper about the vertical through it."""
+        centre = self.engine.positions[self._gripper(side).vertex]
+        c, s = math.cos(angle), math.sin(angle)
+        turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        x = (self.engine.positions - centre) @ turn.T + centre
+        self.engine.set_state(x, self.engine.velocities @ turn.T)
 
     def randomize(
         self, params: RandomizeParams | None = None, rng: np.random.Generator | None = None
@@ -401,25 +471,44 @@ class SimWorld:
 
         Each drop grasps a random point of the garment, lifts it to ``lift_height_m``
         above the table centre (the paper's fixed release position), releases it and lets
-        it settle. At most ``max_repeats`` drops.
+        it settle. At most ``max_repeats`` drops. Every drop varies as a hand-made one
+        does (``SimWorldConfig``): the release height by ± ``randomize_height_spread_m``,
+        the release point by ``randomize_release_spread_m``, the garment's turn about the
+        gripper (``randomize_twist``) and the release's own noise; all drawn from ``rng``
+        (the world's own by default), so a seed gives one state and two seeds two.
         """
         params = params or self.config.primitives.randomize
         rng = self.rng if rng is None else rng
+        cfg = self.config
         ncov = self.ncov()
         for repeat in range(1, params.max_repeats + 1):
             grasp = GraspResult(False)
             while not grasp.ok:
-                grasp = self.grasp("right", self.random_garment_point(rng))
+                grasp = self.grasp("right", self.random_garment_point(rng), rng)
             start = self.grippers["right"].position
+            # (drawn only when asked for: with every spread at 0 the drops are those of a
+            # cell without them, draw for draw)
+            height = params.lift_height_m
+            if cfg.randomize_height_spread_m > 0:
+                height += rng.uniform(-1, 1) * cfg.randomize_height_spread_m
+            release_xy = cfg.table_center
+            if cfg.randomize_release_spread_m > 0:
+                release_xy = release_xy + rng.normal(0.0, cfg.randomize_release_spread_m, 2)
             plan = plan_randomize(
-                start, start, params, self.config.cycle_s, release_xy=self.config.table_center
+                start,
+                start,
+                params.model_copy(update={"lift_height_m": height}),
+                cfg.cycle_s,
+                release_xy=release_xy,
             )
             self.execute(
                 DualArmTrajectory.one_arm(
                     "right", plan.lift, self.grippers["left"].position, plan.dt
                 )
             )
-            self.release("right")
+            if cfg.randomize_twist:
+                self._turn_about_gripper("right", rng.uniform(0.0, 2 * math.pi))
+            self.release("right", rng)
             self.settle()
             ncov = self.ncov()
             if ncov < params.ncov_threshold:

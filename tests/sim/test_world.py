@@ -9,7 +9,7 @@ from robot_client.motion import DualArmTrajectory
 from robot_client.params import FlingParams, RandomizeParams
 from robot_client.sim.garments import GARMENT_KINDS, GarmentSpec, build_garment, pattern_area
 from robot_client.sim.mesh import GarmentMesh
-from robot_client.sim.world import SimWorld, coverage_area
+from robot_client.sim.world import SimWorld, coverage_area, cuff_corners
 
 EDGE = 0.05
 # Fabric stretch allowed at rest after any primitive (edge length over rest length).
@@ -88,6 +88,60 @@ def test_the_same_seed_gives_the_same_vertices():
     other = _world(seed=6)
     other.randomize(params)
     assert not np.array_equal(worlds[0], other.positions)
+
+
+def test_no_two_randomize_seeds_give_the_same_state_and_a_trial_repeated_varies():
+    params = RandomizeParams(max_repeats=1)
+    world = _world(edge=0.07)
+    states = []
+    for seed in range(6):
+        world.reset_flat()
+        world.randomize(params, np.random.default_rng(seed))
+        states.append(world.positions)
+        x = states[-1]
+        assert np.isfinite(x).all() and x[:, 2].min() >= 0.0
+        assert _stretch(world.mesh, x).max() <= MAX_STRETCH
+    flat = np.stack([s.ravel() for s in states])
+    gaps = np.abs(flat[:, None] - flat[None]).max(axis=2)
+    assert gaps[~np.eye(len(states), dtype=bool)].min() > 0.01  # every pair differs by > 1 cm
+    # The same grasped point twice: the release's noise makes two different drops.
+    drops = []
+    for _ in range(2):
+        world.reset_flat()
+        assert world.grasp("right", world.config.table_center).ok
+        start = world.grippers["right"].position
+        lift = np.linspace(start, start + np.array([0.0, 0.0, 0.4]), 60)
+        world.execute(
+            DualArmTrajectory.one_arm("right", lift, world.grippers["left"].position, 0.008)
+        )
+        world.release("right")
+        world.settle(1.0)
+        drops.append(world.positions)
+    assert not np.allclose(drops[0], drops[1], atol=1e-3)
+
+
+def _mean_fling_ncov(choice: str, seeds, edge: float) -> float:
+    world = _world(edge=edge)
+    values = []
+    for seed in seeds:
+        world.reset_flat()
+        world.rng = np.random.default_rng(seed)
+        world.randomize(RandomizeParams(max_repeats=3), np.random.default_rng(seed))
+        x = world.positions
+        pair = _shoulders(world) if choice == "shoulders" else cuff_corners(world.mesh)
+        result = world.grasp_and_fling(x[pair[0], :2], x[pair[1], :2])
+        assert result.outcome == "ok", result.detail
+        values.append(result.ncov)
+    return float(np.mean(values))
+
+
+@pytest.mark.slow
+def test_a_shoulder_fling_beats_a_one_sleeve_fling():
+    """The top layer at the shoulders against two corners of one cuff, from the same starts."""
+    seeds = (11, 12, 13)
+    shoulders = _mean_fling_ncov("shoulders", seeds, 0.07)
+    sleeve = _mean_fling_ncov("one_sleeve", seeds, 0.07)
+    assert shoulders > sleeve + 0.05, (shoulders, sleeve)
 
 
 @pytest.mark.parametrize("kind", GARMENT_KINDS)

@@ -1,0 +1,98 @@
+"""Start states with variety, and the service's garment mask against the renderer's.
+
+1. Randomize from the flat garment on ``--seeds`` seeds (``SimWorld.randomize`` with the
+   seed's generator, the episode loop's start): how many distinct states, the smallest
+   RMS vertex distance between two of them, the ncov spread; and one seed repeated, to
+   show that the same seed gives the same state.
+2. ``--looks`` looks (half crumpled states from part 1, half flat), each with its own
+   sampled appearance and overhead camera as the simulated cell has: the capture and the
+   cell's empty-table image (``SimCamera.empty_table``, another frame of the same camera)
+   go through the service's segmentation (``service.coverage.segmentation.segment_garment``
+   with the background, the path ``POST /v1/coverage`` takes once the cell posted it), and
+   the IoU with the renderer's exact mask is printed per look, with the no-reference
+   path beside it.
+
+    nice -n 15 .venv/bin/python bench/sim_variety.py --seeds 50 --looks 20 [--max-repeats 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from robot_client.params import RandomizeParams
+from robot_client.sim.cell import SimCell
+from service.coverage.metrics import iou
+from service.coverage.segmentation import segment_garment
+
+
+def variety(cell: SimCell, seeds: int, max_repeats: int) -> list[np.ndarray]:
+    world = cell.world
+    params = RandomizeParams(max_repeats=max_repeats)
+    states, ncovs = [], []
+    start = time.perf_counter()
+    for seed in range(seeds):
+        world.reset_flat()
+        result = world.randomize(params, np.random.default_rng(seed))
+        states.append(world.positions)
+        ncovs.append(result.ncov)
+    seconds = (time.perf_counter() - start) / seeds
+    flat = np.stack([s.ravel() for s in states])
+    distinct = len({s.tobytes() for s in flat})
+    d = np.sqrt(((flat[:, None] - flat[None]) ** 2).reshape(seeds, seeds, -1, 3).sum(-1).mean(-1))
+    d[np.diag_indices(seeds)] = np.inf
+    world.reset_flat()
+    world.randomize(params, np.random.default_rng(0))
+    same = np.array_equal(world.positions, states[0])
+    print(
+        f"{seeds} Randomize seeds ({max_repeats} drops at most, {seconds:.1f} s each): "
+        f"{distinct} distinct states, smallest RMS vertex distance between two "
+        f"{d.min() * 100:.1f} cm; ncov {np.mean(ncovs):.3f} ± {np.std(ncovs):.3f} "
+        f"(min {np.min(ncovs):.3f}, max {np.max(ncovs):.3f}); seed 0 again gives the same "
+        f"state: {same}"
+    )
+    return states
+
+
+def looks(cell_options: dict, states: list[np.ndarray], n: int) -> None:
+    ious, plain = [], []
+    for k in range(n):
+        crumpled = k % 2 == 0 and k // 2 < len(states)
+        cell = SimCell(**{**cell_options, "seed": 1000 + k})
+        positions = states[k // 2] if crumpled else cell.world.flat_positions
+        render = cell.camera.render(positions)
+        background = cell.empty_table_image()
+        mask = segment_garment(render.image, background)
+        ious.append(iou(mask, render.mask))
+        plain.append(iou(segment_garment(render.image), render.mask))
+        print(
+            f"look {k:2d} ({'crumpled' if crumpled else 'flat    '}, {cell.camera.appearance.print_kind}, "
+            f"table {cell.camera.appearance.table.kind}): IoU with background {ious[-1]:.3f}, "
+            f"without {plain[-1]:.3f}",
+            flush=True,
+        )
+    print(
+        f"{n} looks: IoU with the posted background min {min(ious):.3f}, mean {np.mean(ious):.3f}; "
+        f"without a reference min {min(plain):.3f}, mean {np.mean(plain):.3f}"
+    )
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=50)
+    parser.add_argument("--looks", type=int, default=20)
+    parser.add_argument("--max-repeats", type=int, default=10)
+    parser.add_argument("--garment", default="tshirt")
+    parser.add_argument("--edge-length", type=float, default=0.04)
+    parser.add_argument("--imgsz", type=int, default=640)
+    args = parser.parse_args(argv)
+    options = {"garment": args.garment, "edge_length_m": args.edge_length, "imgsz": args.imgsz}
+    states = variety(SimCell(**options), args.seeds, args.max_repeats) if args.seeds else []
+    if args.looks:
+        looks(options, states, args.looks)
+
+
+if __name__ == "__main__":
+    main()
