@@ -3,8 +3,9 @@
 - ``sis train-sfem sle+scd1|scd2`` trains a dense SFEM model (``service/sfem/dense.py``):
   the shared SLE + SCD1 network on images, or SCD2 on seam-maps. Every epoch leaves a
   servable folder (best so far) and ``last.pt`` for ``--resume``; Ctrl-C keeps both.
-- ``sis export OUT`` rewrites the served files of a training folder from its ``last.pt``
-  (the newest weights) or keeps the best (``--best``), checking ONNX against torch.
+- ``sis export FOLDER`` writes the served files of a training folder from the best
+  weights (or ``--weights last``), with the decoding thresholds chosen on the validation
+  garments, ONNX checked against torch and the files' sha256 in the card.
 - ``sis evaluate-sfem`` runs the pipeline as served over a dataset and prints the paper's
   metrics beside the outline baseline.
 """
@@ -66,6 +67,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=fmt,
     )
     e.add_argument("folder", type=Path, help="a train-sfem output folder (holds last.pt)")
+    e.add_argument(
+        "--weights",
+        choices=("best", "last"),
+        default="best",
+        help="the best epoch's weights (already served) or the newest epoch's",
+    )
     e.add_argument(
         "--out", type=Path, default=None, help="served folder to write (default: FOLDER)"
     )
@@ -154,8 +161,14 @@ def run_train(args: argparse.Namespace) -> int:
 def run_export(args: argparse.Namespace) -> int:
     import torch
 
+    from service.sfem.data import read_samples
     from service.sfem.dense import DENSE_CHECKPOINT_VERSION, DenseModelCard, DenseSeamNet
-    from service.sfem.dense_train import DenseTrainConfig, export_folder
+    from service.sfem.dense_train import (
+        DenseTrainConfig,
+        export_folder,
+        split_by_garment,
+        tune_thresholds,
+    )
 
     last = args.folder / "last.pt"
     if not last.is_file():
@@ -165,20 +178,30 @@ def run_export(args: argparse.Namespace) -> int:
         if state.get("version") != DENSE_CHECKPOINT_VERSION:
             return fail(f"{last} is not a version {DENSE_CHECKPOINT_VERSION} dense checkpoint")
         config = DenseTrainConfig.model_validate(state["config"])
-    except Exception as exc:  # a truncated or foreign file
+        card = DenseModelCard.load(args.folder)
+    except (FileNotFoundError, ValueError) as exc:
+        return fail(f"{args.folder}: {exc} (train at least one epoch first)")
+    except Exception as exc:  # a truncated or foreign checkpoint
         return fail(f"cannot read {last}: {exc}")
     model = DenseSeamNet(config.dense_config)
-    model.load_state_dict(state["model"])
-    try:
-        card = DenseModelCard.load(args.folder)
-    except (FileNotFoundError, ValueError):
-        return fail(f"{args.folder}/card.json is missing: train at least one epoch first")
-    card.epochs = state["epoch"] + 1
-    card.metrics["exported_from"] = f"last.pt after epoch {state['epoch'] + 1}"
+    if args.weights == "last":
+        model.load_state_dict(state["model"])
+        card.metrics["exported_from"] = f"last.pt after epoch {state['epoch'] + 1}"
+    else:
+        best = torch.load(args.folder / card.checkpoint_file, map_location="cpu", weights_only=True)
+        model.load_state_dict(best["model"])
+        card.metrics["exported_from"] = f"the best epoch ({card.best_epoch})"
+    card.metrics["curve"] = state["log"]
+    samples = [s for folder in config.data for s in read_samples(Path(folder))]
+    _, val_samples = split_by_garment(samples, config.val_fraction)
+    card.metrics["threshold_sweep"] = tune_thresholds(model, card, val_samples, config)
     out = args.out or args.folder
     export_folder(model, out, card)
     print(
-        f"exported epoch {state['epoch'] + 1} to {out} (ONNX max |Δ| {card.onnx_max_abs_diff:.2g})"
+        f"exported {card.metrics['exported_from']} to {out}: seam threshold "
+        f"{card.seam_threshold}, crossing threshold {card.crossing_threshold} (chosen on "
+        f"{min(len(val_samples), config.val_metric_images)} validation images), ONNX max "
+        f"|Δ| {card.onnx_max_abs_diff:.2g}"
     )
     return 0
 

@@ -399,6 +399,72 @@ def validate(
     }
 
 
+SEAM_THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.7)
+CROSSING_THRESHOLDS = (0.1, 0.15, 0.2, 0.3, 0.4)
+
+
+@torch.no_grad()
+def tune_thresholds(
+    model: DenseSeamNet, card: DenseModelCard, val_samples: list[Sample], config: DenseTrainConfig
+) -> dict:
+    """Pick the seam and crossing thresholds that score best on the validation garments.
+
+    The raw maps of up to ``config.val_metric_images`` validation images are computed once;
+    every seam threshold in ``SEAM_THRESHOLDS`` is scored by the seam-line IoU, every crossing
+    threshold in ``CROSSING_THRESHOLDS`` by the crossing F1 (lines and radius 20 px at 1280).
+    ``card`` gets the winners; the sweep is returned for the record.
+    """
+    model.eval()
+    dataset = DenseDataset(val_samples[: config.val_metric_images], config, train=False)
+    thickness = 20 * config.imgsz / 1280
+    cached = []
+    for i in range(len(dataset)):
+        image, _ = dataset[i]
+        seams, crossings = model(torch.from_numpy(image)[None])
+        sample = dataset.samples[i]
+        matrix = sample_geometry(
+            np.random.default_rng(0), sample.width, sample.height, config.imgsz, Augmentation.none()
+        )
+        gt = [
+            m
+            for s in sample.segments
+            if (m := clip_segment(transform_segment(s, matrix), config.imgsz, config.imgsz))
+        ]
+        gt_c = np.array(
+            [[c[0], *(matrix @ np.array([c[1], c[2], 1.0]))[:2]] for c in sample.crossings]
+        ).reshape(-1, 3)
+        cached.append((seams[0].numpy(), crossings[0].numpy(), gt, gt_c))
+    sweep: dict = {"seam": {}, "crossing": {}}
+    if card.config.seam_types:
+        for t in SEAM_THRESHOLDS:
+            ious = []
+            for seams, _, gt, _ in cached:
+                segs = decode_seams(
+                    sigmoid(seams),
+                    SEAM_TYPES,
+                    config.stride,
+                    t,
+                    card.max_deviation_px,
+                    card.min_segment_px,
+                )
+                iou = seam_line_iou([s for s, _ in segs], gt, config.imgsz, config.imgsz, thickness)
+                if iou is not None:
+                    ious.append(iou)
+            sweep["seam"][str(t)] = float(np.mean(ious)) if ious else 0.0
+        card.seam_threshold = float(max(SEAM_THRESHOLDS, key=lambda t: sweep["seam"][str(t)]))
+    for t in CROSSING_THRESHOLDS:
+        counts = np.zeros(3, dtype=int)
+        for _, crossings, _, gt_c in cached:
+            rows = decode_crossings(crossings, config.stride, t, card.crossing_box_px)
+            counts += match_crossings(rows[:, :4], gt_c, thickness)
+        precision, recall = precision_recall(*counts.tolist())
+        sweep["crossing"][str(t)] = val_score(None, precision, recall, "scd2")
+    card.crossing_threshold = float(
+        max(CROSSING_THRESHOLDS, key=lambda t: sweep["crossing"][str(t)])
+    )
+    return sweep
+
+
 def crossing_box_side(samples: list[Sample], scale: float) -> float:
     sides = [max(c[3], c[4]) * scale for s in samples for c in s.crossings]
     return float(np.median(sides)) if sides else 24.0
@@ -583,6 +649,14 @@ def train_dense(config: DenseTrainConfig, resume: bool = False) -> DenseModelCar
             except (FileNotFoundError, ValueError):
                 pass
     final = DenseModelCard.load(out)
+    if log:
+        # The decoding thresholds of the best weights, chosen on the validation garments.
+        best_model = DenseSeamNet(final.config)
+        best_model.load_state_dict(
+            torch.load(out / final.checkpoint_file, map_location="cpu", weights_only=True)["model"]
+        )
+        final.metrics["threshold_sweep"] = tune_thresholds(best_model, final, val_samples, config)
+        final.save(out)
     last_entry = log[-1] if log else None
     if last_entry is not None and last_entry.predictions == 0:
         warnings.warn(

@@ -280,3 +280,30 @@ def test_card_round_trips(tmp_path):
     )
     card.save(tmp_path)
     assert DenseModelCard.load(tmp_path) == card
+
+
+def test_export_rewrites_the_served_folder_with_thresholds_chosen_on_validation(trained, tmp_path):
+    import shutil
+
+    from service.cli import main
+    from service.sfem.dense_train import CROSSING_THRESHOLDS, SEAM_THRESHOLDS
+
+    out, _ = trained
+    folder = tmp_path / "copy"
+    shutil.copytree(out, folder)
+    assert main(["export", str(folder)]) == 0
+    card = DenseModelCard.load(folder)
+    assert card.seam_threshold in SEAM_THRESHOLDS
+    assert card.crossing_threshold in CROSSING_THRESHOLDS
+    assert set(card.metrics["threshold_sweep"]["seam"]) == {str(t) for t in SEAM_THRESHOLDS}
+    import hashlib
+
+    for name, digest in card.files_sha256.items():
+        assert hashlib.sha256((folder / name).read_bytes()).hexdigest() == digest
+
+
+def test_export_refuses_a_folder_without_last_pt(tmp_path, capsys):
+    from service.cli import main
+
+    assert main(["export", str(tmp_path)]) == 2
+    assert "last.pt not found" in capsys.readouterr().err
