@@ -195,3 +195,136 @@ def _markers_from_csv(path: Path, text: str) -> MarkerPoints:
         except (TypeError, ValueError) as exc:
             raise CalibrationError(f"{path}, line {line}: not four numbers ({exc})") from exc
     return MarkerPoints(points=points)
+
+
+# --- markers found in an overhead image ---------------------------------------------------------
+#
+# Two kinds of table markers, both found with OpenCV: a printed checkerboard laid on the
+# table (its inner corners, to a tenth of a pixel with findChessboardCornersSB), or ArUco
+# markers stuck at surveyed table positions (each marker's centre, by its id). Either gives
+# the pixel/table correspondences that ``fit_homography`` takes.
+
+ARUCO_DICTIONARIES = ("DICT_4X4_50", "DICT_5X5_100", "DICT_6X6_250", "DICT_ARUCO_ORIGINAL")
+
+
+def read_image(path: Path) -> np.ndarray:
+    """An image file as 8-bit grayscale (H, W)."""
+    import cv2
+
+    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if image is None:
+        raise CalibrationError(f"cannot read image {path} (a PNG or JPEG file is needed)")
+    return image
+
+
+def find_checkerboard(gray: np.ndarray, inner: tuple[int, int]) -> np.ndarray:
+    """The (cols × rows) inner corners of a checkerboard, (N, 2) pixels, row by row.
+
+    The order is made independent of how the board lies in the image: the first corner
+    is the one nearest the image's top-left, and each row runs toward larger x.
+    """
+    import cv2
+
+    cols, rows = inner
+    if cols < 2 or rows < 2:
+        raise CalibrationError(
+            f"a checkerboard needs at least 2×2 inner corners, got {cols}×{rows}"
+        )
+    found, corners = cv2.findChessboardCornersSB(
+        gray, (cols, rows), flags=cv2.CALIB_CB_NORMALIZE_IMAGE
+    )
+    if not found:
+        raise CalibrationError(
+            f"no checkerboard of {cols}×{rows} inner corners found in the image: check the "
+            "corner counts (inner corners, not squares), the lighting and that the whole board is in view"
+        )
+    grid = corners.reshape(rows, cols, 2).astype(float)
+    # four candidate orderings (a board seen turned by 180°, or mirrored by a square board,
+    # is still found): keep the one that starts top-left and runs right along a row
+    candidates = [grid, grid[::-1, ::-1]]
+    if rows == cols:
+        candidates += [grid.transpose(1, 0, 2)[:, ::-1], grid.transpose(1, 0, 2)[::-1, :]]
+
+    def key(g: np.ndarray) -> tuple[float, float]:
+        start = g[0, 0]
+        along = g[0, -1] - g[0, 0]
+        return (float(start.sum()), -float(along[0]))
+
+    best = min(candidates, key=key)
+    return best.reshape(-1, 2)
+
+
+def checkerboard_table_points(
+    inner: tuple[int, int], square_m: float, origin_xy: tuple[float, float], rows_toward: str = "-y"
+) -> np.ndarray:
+    """Table positions of the inner corners in ``find_checkerboard``'s order: the first at
+    ``origin_xy``, along a row +x, from row to row ``rows_toward`` (+y or -y)."""
+    if square_m <= 0:
+        raise CalibrationError(f"the square size must be positive, got {square_m}")
+    if rows_toward not in ("+y", "-y"):
+        raise CalibrationError(f"rows run toward +y or -y, got {rows_toward!r}")
+    cols, rows = inner
+    sign = 1.0 if rows_toward == "+y" else -1.0
+    j, i = np.meshgrid(np.arange(cols), np.arange(rows))
+    x = origin_xy[0] + j.ravel() * square_m
+    y = origin_xy[1] + sign * i.ravel() * square_m
+    return np.stack([x, y], axis=1)
+
+
+def find_aruco(gray: np.ndarray, dictionary: str = "DICT_4X4_50") -> dict[int, tuple[float, float]]:
+    """The centre (pixels) of every ArUco marker of ``dictionary`` found, by id."""
+    import cv2
+
+    if dictionary not in ARUCO_DICTIONARIES:
+        raise CalibrationError(
+            f"unknown ArUco dictionary {dictionary!r}; use one of {', '.join(ARUCO_DICTIONARIES)}"
+        )
+    detector = cv2.aruco.ArucoDetector(
+        cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary)),
+        cv2.aruco.DetectorParameters(),
+    )
+    corners, ids, _ = detector.detectMarkers(gray)
+    if ids is None:
+        return {}
+    found: dict[int, tuple[float, float]] = {}
+    for quad, marker_id in zip(corners, ids.ravel(), strict=True):
+        if int(marker_id) in found:
+            raise CalibrationError(f"ArUco marker {int(marker_id)} appears twice in the image")
+        centre = quad.reshape(4, 2).mean(axis=0)
+        found[int(marker_id)] = (float(centre[0]), float(centre[1]))
+    return found
+
+
+def aruco_markers(
+    found: dict[int, tuple[float, float]], table: dict[int, tuple[float, float]]
+) -> MarkerPoints:
+    """Correspondences of the markers both found and surveyed; four at least."""
+    common = sorted(set(found) & set(table))
+    missing = sorted(set(table) - set(found))
+    if len(common) < 4:
+        raise CalibrationError(
+            f"{len(common)} of the surveyed ArUco markers found in the image (ids found: "
+            f"{sorted(found) or 'none'}; not found: {missing}); a homography needs four"
+        )
+    return MarkerPoints(points=[MarkerPoint(pixel=found[i], table=tuple(table[i])) for i in common])
+
+
+def load_aruco_positions(path: Path) -> dict[int, tuple[float, float]]:
+    """``{"ID": [x, y], ...}`` in metres: where each ArUco marker's centre is on the table."""
+    import json
+
+    try:
+        raw = json.loads(Path(path).read_text())
+        positions = {int(k): (float(v[0]), float(v[1])) for k, v in raw.items()}
+    except OSError as exc:
+        raise CalibrationError(f"cannot read marker positions {path}: {exc.strerror}") from exc
+    except (ValueError, TypeError, IndexError, AttributeError) as exc:
+        raise CalibrationError(
+            f'{path}: marker positions are {{"ID": [x, y], ...}} in metres ({exc})'
+        ) from exc
+    return positions
+
+
+def pixel_reprojection_errors(calibration: Calibration, pixels, table) -> np.ndarray:
+    """Distance in the image (pixels) between each marker and its table position mapped back."""
+    return np.linalg.norm(calibration.table_to_pixels(table) - np.asarray(pixels, float), axis=1)
