@@ -1,10 +1,13 @@
 """``sis-robot run``: the episode loop on a cell against the service.
 
 ``sis-robot run --cell CONFIG --service URL --trials N`` builds the cell from its config
-file, connects it, and runs N trials of the paper's loop (``robot_client.episode``),
-printing one JSON line per trial and a summary. Exit 0 when every trial ran, 1 when the
-loop had to stop (service gone longer than ``--service-wait``, no detector and no
-ground truth, a refused request), 2 for a config that cannot be used.
+file, connects it, and runs N trials of the paper's loop (``robot_client.episode``) under
+a progress bar, then prints one JSON line per trial and a summary (``--report trials``),
+or only a table of each policy's mean final ncov (``--report summary``). ``--policy
+sis,random`` takes the policies in turn, trial by trial, so that a comparison has both
+from the first minutes. Exit 0 when every trial ran, 1 when the loop had to stop
+(service gone longer than ``--service-wait``, no detector and no ground truth, a refused
+request), 2 for a config or an option that cannot be used.
 """
 
 from __future__ import annotations
@@ -15,19 +18,41 @@ import logging
 import sys
 from pathlib import Path
 
+POLICIES = ("sis", "sis-no-seams", "sis-init", "random")
+
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser("run", help="run trials of the episode loop")
+    parser = subparsers.add_parser(
+        "run",
+        help="run trials of the episode loop",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     parser.add_argument("--cell", type=Path, required=True, help="cell config (.toml or .json)")
     parser.add_argument("--service", required=True, help="the service's base URL")
     parser.add_argument("--trials", type=int, required=True, help="number of trials")
-    parser.add_argument("--api-key", help="X-API-Key for the service's writes")
+    parser.add_argument("--api-key", help="X-API-Key for the service's writes (none: no key)")
     parser.add_argument(
-        "--policy", default="sis", choices=("sis", "sis-no-seams", "sis-init", "random")
+        "--policy",
+        default="sis",
+        type=_policy_option,
+        help=f"the policy of the trials ({', '.join(POLICIES)}); a comma-separated list "
+        "takes them in turn, trial by trial (e.g. sis,random)",
     )
-    parser.add_argument("--garment-id", help="the registered garment (needed for ncov)")
+    parser.add_argument(
+        "--garment-id",
+        help="the registered garment, for ncov (none: the simulated cell registers its own, "
+        "or --flat-image is registered)",
+    )
+    parser.add_argument(
+        "--flat-image",
+        type=Path,
+        help="a PNG/JPEG of the garment laid flat, registered as the cell's garment "
+        "(POST /v1/garments; the same image again reuses the first registration)",
+    )
     parser.add_argument("--outbox", type=Path, help="outbox file (default: the cell config's)")
-    parser.add_argument("--seed", type=int, help="seed of the Randomize grasp choice")
+    parser.add_argument(
+        "--seed", type=int, help="seed of the Randomize grasp choice (none: random)"
+    )
     parser.add_argument(
         "--service-wait",
         type=float,
@@ -41,7 +66,111 @@ def register(subparsers) -> None:
         help="send the simulated cell's ground-truth seams instead of the image (the "
         "perception upper bound; stored trials' policy gets '+gt-seams')",
     )
+    parser.add_argument(
+        "--seams",
+        type=Path,
+        help="a labels JSON of the camera's image (docs/DATASET.md: segments, crossings) sent "
+        "as the candidates instead of the image, as --oracle-seams does on the simulated "
+        "cell: a dry run with a file camera and no detector",
+    )
+    parser.add_argument(
+        "--report",
+        choices=("trials", "summary"),
+        default="trials",
+        help="trials: a JSON line per trial and a JSON summary; summary: a table of each "
+        "policy's trials and mean final ncov",
+    )
     parser.set_defaults(handler=run)
+
+
+def parse_policies(text: str) -> list[str]:
+    policies = [p.strip() for p in text.split(",") if p.strip()]
+    unknown = [p for p in policies if p not in POLICIES]
+    if not policies or unknown:
+        raise ValueError(
+            f"invalid choice: {(unknown[0] if unknown else text)!r} (choose from "
+            f"{', '.join(POLICIES)}, or a comma-separated list of them)"
+        )
+    return policies
+
+
+def _policy_option(text: str) -> str:
+    """``--policy``'s check at parse time: an unknown policy is a usage error (exit 2)."""
+    try:
+        parse_policies(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def read_flat_image(path: Path):
+    import numpy as np
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as image:
+            return np.asarray(image.convert("RGB"), dtype=np.uint8)
+    except (OSError, UnidentifiedImageError) as exc:
+        raise ValueError(f"--flat-image: cannot read {path}: {exc}") from exc
+
+
+def read_seams(path: Path) -> dict:
+    try:
+        labels = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"--seams: cannot read {path}: {exc}") from exc
+    if not isinstance(labels, dict) or not (labels.get("segments") or labels.get("crossings")):
+        raise ValueError(f"--seams: {path} has no segments and no crossings")
+    return labels
+
+
+def run_trials(runner, policies: list[str], trials: int) -> list:
+    """``trials`` trials under one progress bar, the policies in turn; log lines print above it."""
+    from tqdm import tqdm
+    from tqdm.contrib.logging import logging_redirect_tqdm
+
+    if len(policies) == 1:
+        runner.policy = policies[0]
+        with logging_redirect_tqdm():
+            return runner.run(trials)
+    runner.ensure_garment()
+    results = []
+    with logging_redirect_tqdm(), tqdm(range(trials), desc="trials", unit="trial") as bar:
+        for index in bar:
+            runner.policy = policies[index % len(policies)]
+            result = runner.run_trial()
+            results.append(result)
+            if result.final_ncov is not None:
+                bar.set_postfix(
+                    policy=result.policy, ncov=f"{result.final_ncov:.3f}", steps=len(result.steps)
+                )
+    runner._wait_for("delivering the outbox", lambda: None)
+    return results
+
+
+def summarise(results: list) -> dict:
+    """Trials, skipped and mean final ncov, overall and per policy."""
+
+    def block(rs: list) -> dict:
+        ran = [r for r in rs if r.skipped is None]
+        finals = [r.final_ncov for r in ran if r.final_ncov is not None]
+        return {
+            "trials": len(rs),
+            "skipped": len(rs) - len(ran),
+            "mean_final_ncov": sum(finals) / len(finals) if finals else None,
+        }
+
+    by_policy: dict[str, list] = {}
+    for r in results:
+        by_policy.setdefault(r.policy, []).append(r)
+    return {**block(results), "policies": {p: block(rs) for p, rs in by_policy.items()}}
+
+
+def print_table(summary: dict) -> None:
+    print(f"{'policy':<20} {'trials':>6} {'skipped':>7} {'mean final ncov':>16}")
+    for policy, row in summary["policies"].items():
+        mean = "—" if row["mean_final_ncov"] is None else f"{row['mean_final_ncov']:.3f}"
+        print(f"{policy:<20} {row['trials']:>6} {row['skipped']:>7} {mean:>16}")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,6 +185,13 @@ def run(args: argparse.Namespace) -> int:
         print("error: --trials must be at least 1", file=sys.stderr)
         return 2
     try:
+        policies = parse_policies(args.policy)
+        flat = read_flat_image(args.flat_image) if args.flat_image else None
+        seams = read_seams(args.seams) if args.seams else None
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
         config = load_cell_config(args.cell)
         outbox = Outbox(args.outbox or config.outbox)
     except (CellConfigError, OutboxError) as exc:
@@ -67,18 +203,22 @@ def run(args: argparse.Namespace) -> int:
         outbox.close()
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if flat is not None and args.garment_id is None:
+        cell.flat_image = lambda: flat
+    if seams is not None:
+        cell.ground_truth = lambda: seams
     client = ServiceClient(args.service, api_key=args.api_key, timeout_s=args.timeout)
     runner = EpisodeRunner(
         cell,
         client,
         outbox,
-        policy=args.policy,
+        policy=policies[0],
         garment_id=args.garment_id,
         params=config.primitives,
         seed=args.seed,
         service_wait_s=args.service_wait,
     )
-    if args.oracle_seams:
+    if args.oracle_seams or seams is not None:
         if cell.ground_truth is None:
             client.close()
             outbox.close()
@@ -89,7 +229,7 @@ def run(args: argparse.Namespace) -> int:
         runner.use_ground_truth = True
     try:
         with cell:
-            results = runner.run(args.trials)
+            results = run_trials(runner, policies, args.trials)
     except (EpisodeError, ServiceError, OutboxError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
@@ -99,6 +239,10 @@ def run(args: argparse.Namespace) -> int:
     finally:
         client.close()
         outbox.close()
+    summary = summarise(results)
+    if args.report == "summary":
+        print_table(summary)
+        return 0
     for result in results:
         print(
             json.dumps(
@@ -113,12 +257,5 @@ def run(args: argparse.Namespace) -> int:
                 }
             )
         )
-    ran = [r for r in results if r.skipped is None]
-    finals = [r.final_ncov for r in ran if r.final_ncov is not None]
-    summary = {
-        "trials": len(results),
-        "skipped": len(results) - len(ran),
-        "mean_final_ncov": sum(finals) / len(finals) if finals else None,
-    }
     print(json.dumps({"summary": summary}))
     return 0

@@ -54,10 +54,18 @@ def wait_ready(url: str, server, timeout_s: float = 120.0) -> None:
 
 
 def robot_command(
-    url: str, trials: int, cell: Path, seed: int | None, oracle_seams: bool = False
+    url: str,
+    trials: int,
+    cell: Path,
+    seed: int | None,
+    oracle_seams: bool = False,
+    policies: str = "sis,random",
 ) -> list[str]:
+    """``sis-robot run`` taking ``policies`` in turn, with a per-policy table at the end
+    (``--report summary``) rather than a JSON line per trial."""
     exe = shutil.which("sis-robot", path=str(Path(sys.executable).parent)) or "sis-robot"
     command = [exe, "run", "--cell", str(cell), "--service", url, "--trials", str(trials)]
+    command += ["--policy", policies, "--report", "summary"]
     if seed is not None:
         command += ["--seed", str(seed)]
     if oracle_seams:
@@ -101,7 +109,9 @@ def demo(args: argparse.Namespace) -> int:
     sys.stdout.flush()
     rc = 0
     if args.trials > 0:
-        command = robot_command(url, args.trials, args.cell, args.seed, args.oracle_seams)
+        command = robot_command(
+            url, args.trials, args.cell, args.seed, args.oracle_seams, args.policies
+        )
         print("Simulated cell:", " ".join(command), flush=True)
         env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
         try:
@@ -133,10 +143,14 @@ def demo(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
-        "demo", help="the service plus a simulated robot cell running episodes against it"
+        "demo",
+        help="the service plus a simulated robot cell running episodes against it",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    parser.add_argument("--port", type=int, default=8000)
-    parser.add_argument("--data-dir", type=Path, help="data folder (default ./var, SIS_DATA_DIR)")
+    parser.add_argument("--port", type=int, default=8000, help="port on 127.0.0.1")
+    parser.add_argument(
+        "--data-dir", type=Path, help="data folder (None: ./var, or SIS_DATA_DIR when set)"
+    )
     parser.add_argument(
         "--trials", type=int, default=10, help="trials the simulated cell runs (0: none)"
     )
@@ -144,10 +158,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--cell", type=Path, default=SIM_CELL_CONFIG, help="cell config of the robot side"
     )
     parser.add_argument(
-        "--seed", type=int, default=None, help="seed of the simulated cell's Randomize"
+        "--seed",
+        type=int,
+        default=None,
+        help="seed of the simulated cell's Randomize (None: random)",
     )
     parser.add_argument(
         "--exit-after-trials", action="store_true", help="stop the service when the episodes end"
+    )
+    parser.add_argument(
+        "--policies",
+        default="sis,random",
+        help="policies the simulated cell takes in turn, trial by trial, so the dashboard "
+        "compares them from the first minutes",
     )
     parser.add_argument(
         "--oracle-seams",
