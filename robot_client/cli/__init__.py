@@ -14,6 +14,7 @@ COMMAND_MODULES = (
     "robot_client.cli.arm",  # arm joints
     "robot_client.cli.ft",  # ft read
     "robot_client.cli.calibrate",  # calibrate
+    "robot_client.cli.fake",  # fake rc8|rdt|gripper
 )
 
 
