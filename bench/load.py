@@ -323,7 +323,10 @@ async def run_load(servers, k: int, seconds: float, kills: int) -> tuple[Record,
     rec = Record()
     png = small_png(k)
     # clients made before the clock starts (each builds an SSL context: slow, and it blocks)
-    limits = httpx.Limits(max_connections=k + 4, max_keepalive_connections=k + 4)
+    # idle connections closed before the server's keep-alive (5 s) would close them under us
+    limits = httpx.Limits(
+        max_connections=k + 4, max_keepalive_connections=k + 4, keepalive_expiry=4.0
+    )
     clients = [httpx.AsyncClient(base_url=s.url, limits=limits) for s in servers]
     probes = [httpx.AsyncClient(base_url=s.url) for s in servers]
     start = time.monotonic()
@@ -414,6 +417,7 @@ def audit(rec: Record, url: str, db_url: str, schema: str | None, data_dir: Path
         "close_lost": not_closed,
         "matrix_equals_recomputation": matrix_ok,
         "verify_matrix_exit": verify.returncode,
+        **({"verify_matrix_said": verify.stderr[-600:]} if verify.returncode else {}),
     }
 
 

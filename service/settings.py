@@ -35,7 +35,7 @@ class Settings(BaseSettings):
     sqlite_busy_timeout_ms: int = 5000
     database_pool_size: int = Field(8, ge=1, description="Connections kept open per process")
     database_max_overflow: int = Field(
-        32, ge=0, description="Connections opened beyond the pool under load"
+        8, ge=0, description="Connections opened beyond the pool under load"
     )
     database_pool_timeout_s: float = Field(
         5.0, gt=0, description="Longest wait for a connection; then 503 with Retry-After"
@@ -56,7 +56,7 @@ class Settings(BaseSettings):
     max_image_pixels: int = Field(40_000_000, description="Largest accepted image (w*h)")
     cors_origins: Annotated[list[str], NoDecode] = Field(default_factory=list)
     worker_threads: int = Field(
-        32,
+        8,
         ge=1,
         description="Threads for the blocking work of requests (database, images, DMIM); "
         "keep below database_pool_size + database_max_overflow",

@@ -23,13 +23,17 @@ connection, so that the unqualified table names of the models and migrations lan
 from __future__ import annotations
 
 import re
+import sqlite3
+import threading
 from pathlib import Path
 
 from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.engine import make_url
+from sqlalchemy.exc import OperationalError
 
 _SCHEMA_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,62}$")
 WRITE_OPTION = "sis_write"
+_HOLDS_WRITER = "sis_holds_writer"
 # advisory lock id of schema creation and migrations ("SISM"), held for one transaction
 SCHEMA_LOCK_KEY = 0x5349534D
 
@@ -71,10 +75,46 @@ def make_engine(
             cursor.execute("PRAGMA synchronous=NORMAL")
             cursor.close()
 
+        # Writers of this process queue on a lock of their own before BEGIN IMMEDIATE: a
+        # waiter wakes the moment the writer before it is done, where SQLite's busy handler
+        # would poll with sleeps of up to 100 ms. Other processes still meet SQLite's lock.
+        writer = threading.Lock()
+
         @event.listens_for(engine, "begin")
         def _sqlite_begin(conn) -> None:
-            write = conn.get_execution_options().get(WRITE_OPTION, False)
-            conn.exec_driver_sql("BEGIN IMMEDIATE" if write else "BEGIN")
+            if not conn.get_execution_options().get(WRITE_OPTION, False):
+                conn.exec_driver_sql("BEGIN")
+                return
+            if not writer.acquire(timeout=busy_timeout_ms / 1000.0):
+                raise OperationalError(
+                    "BEGIN IMMEDIATE", None, sqlite3.OperationalError("database is locked")
+                )
+            conn.info[_HOLDS_WRITER] = True
+            try:
+                conn.exec_driver_sql("BEGIN IMMEDIATE")
+            except BaseException:
+                conn.info.pop(_HOLDS_WRITER, None)
+                writer.release()
+                raise
+
+        @event.listens_for(engine, "commit")
+        def _sqlite_commit(conn) -> None:
+            if conn.info.get(_HOLDS_WRITER):
+                conn.connection.dbapi_connection.commit()  # then let the next writer in
+                conn.info.pop(_HOLDS_WRITER)
+                writer.release()
+
+        @event.listens_for(engine, "rollback")
+        def _sqlite_rollback(conn) -> None:
+            if conn.info.get(_HOLDS_WRITER):
+                conn.connection.dbapi_connection.rollback()
+                conn.info.pop(_HOLDS_WRITER)
+                writer.release()
+
+        @event.listens_for(engine.pool, "checkin")
+        def _sqlite_checkin(_dbapi_connection, record) -> None:
+            if record.info.pop(_HOLDS_WRITER, None):  # returned without commit or rollback
+                writer.release()
 
         return engine
 
