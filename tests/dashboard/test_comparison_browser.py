@@ -18,7 +18,7 @@ RANDOM_NCOVS = [[0.50, 0.55, 0.60], [0.40, 0.62, 0.70], [0.53, 0.50, 0.58], [0.4
 @pytest.fixture(scope="module")
 def compared(shared_live):
     """Four sis and four random trials: sis covers more from step 2, and the matrix's
-    scores lie close together (0.55 to 0.77)."""
+    scores of U (sis only: a baseline does not teach the matrix) lie 0.04 apart."""
     with shared_live.client(ROBOT_KEY) as robot:
         for seed, ncovs in enumerate(SIS_NCOVS):
             csst = ("shoulder", "shoulder") if seed % 2 else ("shoulder", "bottom_hem")
@@ -158,24 +158,39 @@ def test_close_scores_get_clearly_different_colours(browser, compared):
     # the scale spans the scores of the whole history, shown on the legend's ticks
     history = robot.get("/v1/decision-matrix/history").json()["versions"]
     every = [e["score"] for v in history for e in v["entries"]]
+    low, high = min(every), max(every)
+    if high - low < 0.05:  # the narrowest span the scale takes
+        low = max(0.0, (low + high) / 2 - 0.025)
+        high = low + 0.05
     ticks = page.locator("#colour-legend .colour-ticks span").all_text_contents()
-    assert ticks[0] == f"{min(every):.2f}" and ticks[-1] == f"{max(every):.2f}"
+    assert ticks[0] == f"{low:.2f}" and ticks[-1] == f"{high:.2f}"
 
 
-def test_the_page_fits_800_px(browser, compared):
-    live, _ = compared
+def test_the_page_fits_800_px(browser, live, robot):
+    """Five-step trials with their images, two policies, as a lab's page has them."""
+    for seed in range(4):
+        post_trial(
+            robot, cssts=[("shoulder", "bottom_hem")] * 5,
+            ncovs=[0.3, 0.45, 0.6, 0.7, 0.8 - 0.1 * (seed % 2)],
+            policy="sis" if seed % 2 else "random", seed=seed, size=(480, 360),
+        )  # fmt: skip
     context = browser.new_context(viewport={"width": 800, "height": 1000})
     context.add_init_script(f"sessionStorage.setItem('sis-api-key', {ROBOT_KEY!r});")
     page = context.new_page()
     page.goto(live.url + "/dashboard")
-    page.wait_for_selector("#compare-table tr[data-step='3']")
+    page.wait_for_selector("#compare-table tr[data-step='5']")
     page.wait_for_selector("#heatmap-all td[data-chosen]")
+    page.wait_for_function(
+        "() => document.querySelectorAll('#trials svg[data-kind=thumbnail]').length === 20"
+    )
     assert page.evaluate("document.documentElement.scrollWidth") <= 800
     for selector in (
+        "header.topbar",
         "#heatmap-all table",
         "#heatmap-init table",
         "#chart-ncov svg",
         "#compare-table",
+        "#trials",
     ):
         box = page.locator(selector).bounding_box()
         assert box["x"] >= 0 and box["x"] + box["width"] <= 800, (selector, box)

@@ -24,7 +24,7 @@ const SPARE_COLOURS = ["#c2255c", "#0b7285", "#e67700", "#364fc7"];
 // same while the slider moves, so colours compare across versions.
 const SCALE = [[68, 1, 84], [68, 57, 131], [49, 104, 142], [33, 145, 140], [53, 183, 121],
   [144, 215, 67], [253, 231, 37]];
-const MIN_SPAN = 0.1;
+const MIN_SPAN = 0.05;
 // The order the service breaks score ties in (service/dmim/select.py): same-type crossings first.
 const DEFAULT_ORDER = (() => {
   const cells = [];
@@ -143,13 +143,13 @@ function renderHeatmap(container, entries, previous) {
 
 function renderColourLegend() {
   const bar = el("div", { className: "colour-bar" });
+  const [lo, hi] = state.domain;
   for (let i = 0; i <= 20; i++) {
     const swatch = el("span");
-    swatch.style.background = colourOf(i / 20).fill;
+    swatch.style.background = colourOf(lo + (i / 20) * (hi - lo)).fill;
     bar.appendChild(swatch);
   }
   const ticks = el("div", { className: "colour-ticks" });
-  const [lo, hi] = state.domain;
   [0, 0.25, 0.5, 0.75, 1].forEach((f) => ticks.appendChild(el("span", {}, (lo + f * (hi - lo)).toFixed(2))));
   const legend = document.getElementById("colour-legend");
   legend.replaceChildren(el("div", { className: "hint" }, "u_kl"), bar, ticks);
@@ -329,9 +329,10 @@ function renderChart(container, series, meanKey, ciKey, wins) {
   // ★ over a step where one policy beats the other at p < 0.05, in the winner's colour
   for (const [step, win] of Object.entries(wins || {})) {
     const star = svg("text", {
-      x: x(Number(step)), y: top - 2, "text-anchor": "middle", class: "win-star", fill: win.colour,
+      x: x(Number(step)), y: top - 2, "text-anchor": "middle", class: "win-star",
       "data-step": step, "data-policy": win.policy,
     }, root);
+    star.style.fill = win.colour; // CSSOM, which the page's style-src 'self' allows
     star.textContent = "★";
     svg("title", {}, star).textContent = `step ${step}: ${win.policy} wins, p = ${fmtP(win.p)}`;
   }
