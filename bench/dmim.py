@@ -94,7 +94,7 @@ def fill(engine, n: int, rng: np.random.Generator) -> None:
                     )
                     recs.append(dm.StepRecord(index, (k, l), ncov))
                 sums.add_all(
-                    dm.contributions(dm.TrialRecord(tid, source, "bench", True, tuple(recs)))
+                    dm.contributions(dm.TrialRecord(tid, source, "bench", True, tuple(recs), "sis"))
                 )
             session.execute(insert(Trial), trials)
             session.execute(insert(Step), steps)

@@ -234,7 +234,11 @@ class TrialClose(Strict):
 
 class TrialClosed(BaseModel):
     matrix_version: int
-    counted: bool
+    counted: bool = Field(description="Complete (no failure): enters the statistics")
+    in_matrix: bool = Field(
+        False,
+        description="Counted and a human demonstration or a DMIM policy's trial: it changed U",
+    )
     already_closed: bool = False
 
 
@@ -250,6 +254,9 @@ class DecisionMatrixOut(BaseModel):
     types: list[str]
     attribution: str
     sources: list[str]
+    policies: list[str] | None = Field(
+        None, description="The DMIM policies whose robot trials entered; null: all of them"
+    )
     cell: str | None
     entries: list[MatrixEntryOut]
 
@@ -265,6 +272,7 @@ class HistoryOut(BaseModel):
     types: list[str]
     attribution: str
     sources: list[str]
+    policies: list[str] | None = None
     versions: list[HistoryVersionOut]
 
 

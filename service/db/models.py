@@ -114,12 +114,16 @@ class Step(Base):
 
 
 class MatrixSum(Base):
-    """Running sums of eq. (5) per CSST, kept per attribution, source and cell."""
+    """Running sums of eq. (5) per CSST, kept per attribution, source, policy and cell.
+
+    Only the trials that teach the matrix (``service.dmim.policies``) have rows here.
+    """
 
     __tablename__ = "matrix_sums"
 
     attribution: Mapped[str] = mapped_column(String(20), primary_key=True)
     source: Mapped[str] = mapped_column(String(10), primary_key=True)
+    policy: Mapped[str] = mapped_column(String(100), primary_key=True)
     cell: Mapped[str] = mapped_column(String(100), primary_key=True)
     k: Mapped[str] = mapped_column(String(20), primary_key=True)
     l: Mapped[str] = mapped_column(String(20), primary_key=True)
@@ -139,5 +143,6 @@ class MatrixVersion(Base):
     version: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     trial_id: Mapped[str | None] = mapped_column(String(36), nullable=True)
-    # JSON list of {"attribution", "source", "cell", "k", "l", "r"}; empty for an uncounted trial
+    # JSON list of {"attribution", "source", "policy", "cell", "k", "l", "r"}; empty for a
+    # trial that does not teach the matrix
     contributions: Mapped[str] = mapped_column(Text)

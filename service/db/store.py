@@ -229,6 +229,7 @@ def trial_record(trial: Trial) -> dm.TrialRecord:
         id=trial.id,
         source=trial.source,
         cell=trial.cell,
+        policy=trial.policy,
         closed=trial.status == "closed",
         steps=tuple(
             dm.StepRecord(
@@ -255,6 +256,7 @@ def _add_to_sums(session: Session, items: Sequence[dm.Contribution]) -> None:
         stmt = insert(MatrixSum).values(
             attribution=c.attribution,
             source=c.source,
+            policy=c.policy,
             cell=c.cell,
             k=c.csst[0],
             l=c.csst[1],
@@ -262,7 +264,7 @@ def _add_to_sums(session: Session, items: Sequence[dm.Contribution]) -> None:
             n=1,
         )
         stmt = stmt.on_conflict_do_update(
-            index_elements=["attribution", "source", "cell", "k", "l"],
+            index_elements=["attribution", "source", "policy", "cell", "k", "l"],
             set_={"sum_r": MatrixSum.sum_r + c.r, "n": MatrixSum.n + 1},
         )
         session.execute(stmt)
@@ -328,9 +330,9 @@ def matrix_version(session: Session) -> int:
     return int(session.scalar(select(func.coalesce(func.max(MatrixVersion.version), 0))))
 
 
-def _sum_rows(session: Session) -> list[tuple[str, str, str, Csst, float, int]]:
+def _sum_rows(session: Session) -> list[tuple[str, str, str, str, Csst, float, int]]:
     return [
-        (r.attribution, r.source, r.cell, (r.k, r.l), r.sum_r, r.n)
+        (r.attribution, r.source, r.policy, r.cell, (r.k, r.l), r.sum_r, r.n)
         for r in session.scalars(select(MatrixSum))
     ]
 
@@ -340,9 +342,10 @@ def matrix_entries(
     attribution: str = "first_step",
     sources: Iterable[str] | None = None,
     cell: str | None = None,
+    policies: Iterable[str] | None = None,
 ) -> list[dm.MatrixEntry]:
     """u_kl from the running sums (the incremental path)."""
-    return dm.entries_from_sums(_sum_rows(session), attribution, sources, cell)
+    return dm.entries_from_sums(_sum_rows(session), attribution, sources, cell, policies)
 
 
 def all_trial_records(session: Session) -> list[dm.TrialRecord]:
@@ -353,6 +356,7 @@ def all_trial_records(session: Session) -> list[dm.TrialRecord]:
             Trial.source,
             Trial.cell,
             Trial.status,
+            Trial.policy,
             Step.index,
             Step.csst_k,
             Step.csst_l,
@@ -369,11 +373,13 @@ def all_trial_records(session: Session) -> list[dm.TrialRecord]:
 
     def flush() -> None:
         if current is not None:
-            trial_id, source, cell, status = current
-            records.append(dm.TrialRecord(trial_id, source, cell, status == "closed", tuple(steps)))
+            trial_id, source, cell, status, policy = current
+            records.append(
+                dm.TrialRecord(trial_id, source, cell, status == "closed", tuple(steps), policy)
+            )
 
     for row in session.execute(query):
-        head = (row[0], row[1], row[2], row[3])
+        head = (row[0], row[1], row[2], row[3], row[4])
         if current is None or head[0] != current[0]:
             flush()
             current, steps = head, []
@@ -389,9 +395,10 @@ def recomputed_entries(
     attribution: str = "first_step",
     sources: Iterable[str] | None = None,
     cell: str | None = None,
+    policies: Iterable[str] | None = None,
 ) -> list[dm.MatrixEntry]:
     """u_kl recomputed from every stored step (the reference path)."""
-    return dm.recompute(all_trial_records(session), attribution, sources, cell)
+    return dm.recompute(all_trial_records(session), attribution, sources, cell, policies)
 
 
 def rebuild_sums(session: Session) -> int:
@@ -402,10 +409,17 @@ def rebuild_sums(session: Session) -> int:
     sums = dm.MatrixSums()
     for record in all_trial_records(session):
         sums.add_all(dm.contributions(record))
-    for (attribution, source, cell, (k, l)), v in sums.sums.items():
+    for (attribution, source, policy, cell, (k, l)), v in sums.sums.items():
         session.add(
             MatrixSum(
-                attribution=attribution, source=source, cell=cell, k=k, l=l, sum_r=v.sum_r, n=v.n
+                attribution=attribution,
+                source=source,
+                policy=policy,
+                cell=cell,
+                k=k,
+                l=l,
+                sum_r=v.sum_r,
+                n=v.n,
             )
         )
     session.flush()
@@ -425,9 +439,11 @@ def matrix_history(
     attribution: str = "first_step",
     sources: Iterable[str] | None = None,
     cell: str | None = None,
+    policies: Iterable[str] | None = None,
 ) -> list[HistoryVersion]:
     """Every version, oldest first, replaying each version's contributions."""
     wanted = set(sources) if sources is not None else None
+    wanted_policies = set(policies) if policies is not None else None
     sums = dm.MatrixSums()
     out: list[HistoryVersion] = []
     for v in session.scalars(select(MatrixVersion).order_by(MatrixVersion.version)):
@@ -438,10 +454,23 @@ def matrix_history(
                 continue
             if cell is not None and c["cell"] != cell:
                 continue
+            if (
+                wanted_policies is not None
+                and c["source"] != "human"
+                and c.get("policy", "") not in wanted_policies
+            ):
+                continue
             sums.add(
-                dm.Contribution(c["attribution"], c["source"], c["cell"], (c["k"], c["l"]), c["r"])
+                dm.Contribution(
+                    c["attribution"],
+                    c["source"],
+                    c.get("policy", ""),
+                    c["cell"],
+                    (c["k"], c["l"]),
+                    c["r"],
+                )
             )
-        rows = [(a, s, ce, csst, x.sum_r, x.n) for (a, s, ce, csst), x in sums.sums.items()]
+        rows = [(a, s, p, ce, csst, x.sum_r, x.n) for (a, s, p, ce, csst), x in sums.sums.items()]
         out.append(
             HistoryVersion(
                 v.version, v.created_at, v.trial_id, dm.entries_from_sums(rows, attribution)

@@ -10,6 +10,9 @@ Two attributions say which CSST a trial's R counts for:
 
 A trial with any failure outcome, or one still open, is not counted. Steps padded after
 an early flattening (paper, Sec. V-B-2) enter the means but carry no CSST of their own.
+Only human demonstrations and the trials of the DMIM policies teach the matrix
+(``service.dmim.policies``): a baseline's complete trial is ``counted`` (it enters the
+statistics) and contributes nothing.
 
 These are plain functions over plain records; the store keeps running sums of exactly
 the contributions computed here, so a full recomputation equals the incremental state.
@@ -21,6 +24,7 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
+from service.dmim.policies import teaches_matrix
 from service.dmim.types import DM_INDEX, Csst
 
 
@@ -40,6 +44,7 @@ class TrialRecord:
     cell: str
     closed: bool
     steps: tuple[StepRecord, ...]
+    policy: str
 
     @property
     def counted(self) -> bool:
@@ -51,6 +56,11 @@ class TrialRecord:
             and self.steps[0].csst is not None
         )
 
+    @property
+    def teaches_matrix(self) -> bool:
+        """Counted, and of a source and policy whose trials teach U."""
+        return self.counted and teaches_matrix(self.source, self.policy)
+
 
 @dataclass(frozen=True)
 class Contribution:
@@ -58,6 +68,7 @@ class Contribution:
 
     attribution: str
     source: str
+    policy: str
     cell: str
     csst: Csst
     r: float
@@ -66,6 +77,7 @@ class Contribution:
         return {
             "attribution": self.attribution,
             "source": self.source,
+            "policy": self.policy,
             "cell": self.cell,
             "k": self.csst[0],
             "l": self.csst[1],
@@ -75,13 +87,18 @@ class Contribution:
 
 def contributions(trial: TrialRecord) -> list[Contribution]:
     """What a closed trial adds to the matrix, under both attributions."""
-    if not trial.counted:
+    if not trial.teaches_matrix:
         return []
     steps = sorted(trial.steps, key=lambda s: s.index)
     ncovs = [float(s.ncov) for s in steps]  # counted => no None
     out = [
         Contribution(
-            "first_step", trial.source, trial.cell, steps[0].csst, math.fsum(ncovs) / len(ncovs)
+            "first_step",
+            trial.source,
+            trial.policy,
+            trial.cell,
+            steps[0].csst,
+            math.fsum(ncovs) / len(ncovs),
         )
     ]
     for i, step in enumerate(steps):
@@ -90,7 +107,12 @@ def contributions(trial: TrialRecord) -> list[Contribution]:
         tail = ncovs[i:]
         out.append(
             Contribution(
-                "every_step", trial.source, trial.cell, step.csst, math.fsum(tail) / len(tail)
+                "every_step",
+                trial.source,
+                trial.policy,
+                trial.cell,
+                step.csst,
+                math.fsum(tail) / len(tail),
             )
         )
     return out
@@ -108,12 +130,13 @@ class CsstSum:
 
 @dataclass
 class MatrixSums:
-    """Running sums keyed by (attribution, source, cell, csst)."""
+    """Running sums keyed by (attribution, source, policy, cell, csst)."""
 
-    sums: dict[tuple[str, str, str, Csst], CsstSum] = field(default_factory=dict)
+    sums: dict[tuple[str, str, str, str, Csst], CsstSum] = field(default_factory=dict)
 
     def add(self, c: Contribution) -> None:
-        entry = self.sums.setdefault((c.attribution, c.source, c.cell, c.csst), CsstSum())
+        key = (c.attribution, c.source, c.policy, c.cell, c.csst)
+        entry = self.sums.setdefault(key, CsstSum())
         entry.sum_r += c.r
         entry.n += 1
 
@@ -130,18 +153,26 @@ class MatrixEntry:
 
 
 def entries_from_sums(
-    rows: Iterable[tuple[str, str, str, Csst, float, int]],
+    rows: Iterable[tuple[str, str, str, str, Csst, float, int]],
     attribution: str,
     sources: Iterable[str] | None = None,
     cell: str | None = None,
+    policies: Iterable[str] | None = None,
 ) -> list[MatrixEntry]:
-    """Aggregate (attribution, source, cell, csst, sum_r, n) rows into u_kl per CSST."""
+    """Aggregate (attribution, source, policy, cell, csst, sum_r, n) rows into u_kl per CSST.
+
+    ``policies`` keeps the robot trials of those policies only; human demonstrations are
+    chosen by ``sources`` alone.
+    """
     wanted_sources = set(sources) if sources is not None else None
+    wanted_policies = set(policies) if policies is not None else None
     acc: dict[Csst, CsstSum] = {}
-    for attr, source, row_cell, csst, sum_r, n in rows:
+    for attr, source, policy, row_cell, csst, sum_r, n in rows:
         if attr != attribution or n == 0:
             continue
         if wanted_sources is not None and source not in wanted_sources:
+            continue
+        if wanted_policies is not None and source != "human" and policy not in wanted_policies:
             continue
         if cell is not None and row_cell != cell:
             continue
@@ -159,10 +190,11 @@ def recompute(
     attribution: str,
     sources: Iterable[str] | None = None,
     cell: str | None = None,
+    policies: Iterable[str] | None = None,
 ) -> list[MatrixEntry]:
     """The matrix from scratch: every trial's contributions, summed (the reference path)."""
     sums = MatrixSums()
     for trial in trials:
         sums.add_all(contributions(trial))
-    rows = [(a, s, c, csst, v.sum_r, v.n) for (a, s, c, csst), v in sums.sums.items()]
-    return entries_from_sums(rows, attribution, sources, cell)
+    rows = [(a, s, p, c, csst, v.sum_r, v.n) for (a, s, p, c, csst), v in sums.sums.items()]
+    return entries_from_sums(rows, attribution, sources, cell, policies)

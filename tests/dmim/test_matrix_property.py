@@ -1,6 +1,7 @@
 """Property: over random sets of trials, the incrementally kept decision matrix equals a
 full recomputation from the stored steps, and both equal a plain reimplementation of
-eq. (5)-(6) written here, for both attributions and for the sources filter."""
+eq. (5)-(6) written here, for both attributions and for the sources and policies filters.
+Only human demonstrations and the DMIM policies' robot trials enter; baselines never do."""
 
 from __future__ import annotations
 
@@ -30,6 +31,7 @@ step_st = st.fixed_dictionaries(
 trial_st = st.fixed_dictionaries(
     {
         "source": st.sampled_from(["human", "robot"]),
+        "policy": st.sampled_from(["sis", "sis-init", "sis-no-seams", "random", "sis+gt-seams"]),
         "cell": st.sampled_from(["a", "b"]),
         "max_steps": st.integers(1, 5),
         "steps": st.lists(step_st, min_size=0, max_size=5),
@@ -55,12 +57,19 @@ def stored_steps(spec: dict) -> list[dict]:
     return steps
 
 
-def plain_matrix(specs: list[dict], attribution: str, sources: set[str]) -> dict:
+DMIM = {"sis", "sis-init", "sis-no-seams"}
+
+
+def plain_matrix(
+    specs: list[dict], attribution: str, sources: set[str], policies: set[str] = DMIM
+) -> dict:
     """u_kl = 1/M Σ R (eq. 5), R = 1/T Σ ncov (eq. 6), written out with loops."""
     rs = defaultdict(list)
     for spec in specs:
         steps = stored_steps(spec)
         if not spec["close"] or not steps or spec["source"] not in sources:
+            continue
+        if spec["source"] == "robot" and spec["policy"] not in policies:
             continue
         if any(s["outcome"] != "ok" for s in steps):
             continue
@@ -108,7 +117,7 @@ def test_incremental_equals_recomputation_and_plain_equations(engine, specs):
                 session,
                 store.TrialInput(
                     source=spec["source"],
-                    policy="p",
+                    policy=spec["policy"],
                     cell=spec["cell"],
                     max_steps=spec["max_steps"],
                 ),
@@ -139,6 +148,15 @@ def test_incremental_equals_recomputation_and_plain_equations(engine, specs):
                 plain = plain_matrix(specs, attribution, sources)
                 assert_same(kept, full)
                 assert_same(kept, plain)
+            for policies in ({"sis"}, {"sis-init", "sis-no-seams"}):
+                kept = as_dict(store.matrix_entries(session, attribution, None, None, policies))
+                full = as_dict(store.recomputed_entries(session, attribution, None, None, policies))
+                plain = plain_matrix(specs, attribution, {"human", "robot"}, policies)
+                assert_same(kept, full)
+                assert_same(kept, plain)
+                replayed = store.matrix_history(session, attribution, None, None, policies)
+                if replayed:
+                    assert_same(as_dict(replayed[-1].entries), plain)
         closed = sum(
             1 for s in specs if s["close"] and not (s["flattened_early"] and not s["steps"])
         )

@@ -15,6 +15,7 @@ from service.api.schemas import (
 )
 from service.db import store
 from service.dmim.matrix import MatrixEntry
+from service.dmim.policies import NotADmimPolicy, check_dmim_policies
 from service.dmim.types import DM_TYPES, SOURCES
 
 router = APIRouter(prefix="/v1/decision-matrix", tags=["decision matrix"])
@@ -35,6 +36,23 @@ def parse_sources(sources: str | None) -> list[str]:
     return names
 
 
+POLICIES_DESCRIPTION = (
+    "Comma-separated DMIM policies (sis, sis-init, sis-no-seams) whose robot trials enter; "
+    "human demonstrations are chosen by sources. Baseline trials (random, +gt-seams) never "
+    "enter U, so naming one is a 422"
+)
+
+
+def parse_policies(policies: str | None) -> list[str] | None:
+    if policies is None or policies.strip() == "":
+        return None
+    names = [p.strip() for p in policies.split(",") if p.strip()]
+    try:
+        return check_dmim_policies(names)
+    except NotADmimPolicy as exc:
+        raise Problem(422, "Invalid request", str(exc), "invalid-request") from None
+
+
 def entries_out(entries: list[MatrixEntry]) -> list[MatrixEntryOut]:
     return [
         MatrixEntryOut(k=e.csst[0], l=e.csst[1], score=e.score, trials=e.trials) for e in entries
@@ -53,15 +71,18 @@ def decision_matrix(
     recompute: bool = Query(
         False, description="Recompute from every stored step instead of the running sums"
     ),
+    policies: str | None = Query(None, description=POLICIES_DESCRIPTION),
 ) -> DecisionMatrixOut:
     names = parse_sources(sources)
+    wanted = parse_policies(policies)
     compute = store.recomputed_entries if recompute else store.matrix_entries
-    entries = compute(session, attribution, names, cell)
+    entries = compute(session, attribution, names, cell, wanted)
     return DecisionMatrixOut(
         version=store.matrix_version(session),
         types=list(DM_TYPES),
         attribution=attribution,
         sources=names,
+        policies=wanted,
         cell=cell,
         entries=entries_out(entries),
     )
@@ -74,13 +95,16 @@ def history(
     sources: str | None = None,
     cell: str | None = None,
     attribution: Attribution = "first_step",
+    policies: str | None = Query(None, description=POLICIES_DESCRIPTION),
 ) -> HistoryOut:
     names = parse_sources(sources)
-    versions = store.matrix_history(session, attribution, names, cell)
+    wanted = parse_policies(policies)
+    versions = store.matrix_history(session, attribution, names, cell, wanted)
     return HistoryOut(
         types=list(DM_TYPES),
         attribution=attribution,
         sources=names,
+        policies=wanted,
         versions=[
             HistoryVersionOut(
                 version=v.version,

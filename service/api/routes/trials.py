@@ -20,6 +20,7 @@ from service.api.schemas import (
 )
 from service.db import store
 from service.db.models import Step, Trial
+from service.dmim.policies import teaches_matrix
 
 router = APIRouter(prefix="/v1/trials", tags=["trials"])
 
@@ -128,5 +129,8 @@ def close_trial(
             trial.source, str(trial.counted).lower()
         ).inc()
     return TrialClosed(
-        matrix_version=trial.matrix_version, counted=trial.counted, already_closed=not newly
+        matrix_version=trial.matrix_version,
+        counted=trial.counted,
+        in_matrix=trial.counted and teaches_matrix(trial.source, trial.policy),
+        already_closed=not newly,
     )

@@ -1,0 +1,43 @@
+"""Whose trials teach the decision matrix.
+
+U is learnt from human demonstrations and from the robot trials of the policies that
+select by the matrix (the DMIM policies): ``sis`` (SIS-Full), ``sis-init`` (Ab-MI: it
+selects by U_init, the demonstrations' matrix, and never reads its own trials back) and
+``sis-no-seams`` (Ab-SI: SCD2's crossings only). Every other robot policy is a baseline:
+``random`` (a random candidate pair), and any policy that ends in ``+gt-seams`` (the
+robot client's mark for a trial decided on the simulator's ground-truth seams instead of
+the detector's, the perception upper bound). A baseline's trials are stored, enter the
+per-step statistics and comparisons, and never change U: their outcomes say how good
+the baseline is, not how good a CSST is for the policy that selects from U.
+
+Human demonstrations teach the matrix whatever their ``policy`` label says.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+DMIM_POLICIES: frozenset[str] = frozenset({"sis", "sis-init", "sis-no-seams"})
+BASELINE_POLICIES: frozenset[str] = frozenset({"random"})
+GT_SEAMS_SUFFIX = "+gt-seams"
+
+
+class NotADmimPolicy(ValueError):
+    """A policy named where only DMIM policies (those whose trials teach U) make sense."""
+
+
+def teaches_matrix(source: str, policy: str) -> bool:
+    """Whether a trial of this source and policy may count in U (if it is complete)."""
+    return source == "human" or policy in DMIM_POLICIES
+
+
+def check_dmim_policies(names: Iterable[str]) -> list[str]:
+    """The names, each a DMIM policy; otherwise ``NotADmimPolicy`` naming the others."""
+    names = list(names)
+    others = [n for n in names if n not in DMIM_POLICIES]
+    if others:
+        raise NotADmimPolicy(
+            f"{', '.join(others)}: not a policy whose trials teach the decision matrix; "
+            f"use {', '.join(sorted(DMIM_POLICIES))} (baseline trials never enter U)"
+        )
+    return names
