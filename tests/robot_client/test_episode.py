@@ -206,9 +206,12 @@ def test_a_trial_runs_end_to_end_and_is_padded_when_flattened_early(service, tmp
     assert [s.outcome for s in result.steps] == ["ok"] * 3
     assert result.flattened_early
     assert result.steps[-1].ncov >= 0.95
-    # the image went to /v1/grasp first; only its 503 made the loop send ground truth
+    # the image went to /v1/grasp first (again only if a transient problem was retried);
+    # only its detector-not-available made the loop send ground truth
     grasps = [kind for path, kind in transport.seen if path == "/v1/grasp"]
-    assert grasps[0] == "multipart/form-data" and set(grasps[1:]) == {"application/json"}
+    switch = grasps.index("application/json")
+    assert switch >= 1 and set(grasps[:switch]) == {"multipart/form-data"}
+    assert set(grasps[switch:]) == {"application/json"}
     assert result.policy == "sis+gt-seams"
     trial = stored(service, result.trial_id)
     assert trial["policy"] == "sis+gt-seams" and trial["status"] == "closed"
