@@ -5,8 +5,9 @@ V-A-2). Then up to ``max_steps`` episode steps: the camera image goes to
 ``POST /v1/grasp``, the cell runs Grasp&Fling on the answered pair, a new image goes to
 ``POST /v1/coverage``, and the step (CSST, pair, ncov, IoU, outcome) is written. The
 trial stops early once the garment is flattened (ncov reaches ``flattened_ncov``; the
-service pads the remaining steps, Sec. V-B-2) or after a failure (such a trial is not
-counted by the decision matrix), and is closed. Writes go through the outbox, so a
+service pads the remaining steps, Sec. V-B-2) or after a failure, or after a step whose
+image gave no candidate pair (the outcome ``no_candidates``; such trials are not counted
+by the decision matrix), and is closed. Writes go through the outbox, so a
 service that goes away only delays them; calls whose answer the loop needs (grasp,
 coverage) wait for the service to come back, up to ``service_wait_s``, at the pace of its
 ``Retry-After`` when it gives one. Only when the service answers that it has no detector
@@ -29,6 +30,7 @@ from tqdm import tqdm
 from robot_client.outbox import Outbox
 from robot_client.params import PrimitiveParams
 from robot_client.service_client import (
+    NO_CANDIDATE_PAIR_PROBLEM,
     Coverage,
     GraspDecision,
     NoDetector,
@@ -242,12 +244,13 @@ class EpisodeRunner:
             try:
                 decision = self._grasp(image)
             except ServiceRejected as exc:
-                if exc.status != 422:
+                if exc.problem_type != NO_CANDIDATE_PAIR_PROBLEM:
                     raise EpisodeError(f"the service refused the grasp request: {exc}") from exc
-                # 422 "no candidate pair": nothing to grasp; the trial ends with this step.
+                # The perception found no candidate pair: nothing was grasped, so this is
+                # the step's own outcome, not a grasp failure; the trial ends with it.
                 self._ensure_trial(result)
                 step = StepRecord(
-                    index=index, ncov=ncov, outcome="grasp_failure", extra={"reason": str(exc)}
+                    index=index, ncov=ncov, outcome="no_candidates", extra={"reason": str(exc)}
                 )
                 self._record(result, step)
                 break

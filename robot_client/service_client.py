@@ -46,7 +46,9 @@ from tenacity import (
     wait_random_exponential,
 )
 
-Outcome = Literal["ok", "grasp_failure", "motion_failure", "release_failure"]
+# A step's outcome: the cell's primitive's (``robot_client.cell``), or ``no_candidates`` when
+# the service found no candidate pair to grasp (the ``no-candidate-pair`` problem).
+Outcome = Literal["ok", "grasp_failure", "motion_failure", "release_failure", "no_candidates"]
 
 
 M = TypeVar("M", bound=BaseModel)
@@ -63,6 +65,7 @@ TRANSIENT_PROBLEMS = frozenset(
     }
 )
 NO_DETECTOR_PROBLEM = "detector-not-available"
+NO_CANDIDATE_PAIR_PROBLEM = "no-candidate-pair"  # /v1/grasp's 422: nothing to grasp
 # 5xx problem types that say the service is set up without something: retrying won't help.
 PERMANENT_5XX_PROBLEMS = frozenset({NO_DETECTOR_PROBLEM, "segmentation-not-available"})
 

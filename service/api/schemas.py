@@ -15,7 +15,9 @@ SegmentType = Literal["solid", "dotted", "inward", "neckline"]
 Orientation = Literal["down_diagonal", "up_diagonal", "horizontal", "vertical"]
 CrossingType = Literal["shoulder", "bottom_hem", "neck_point"]
 DmType = Literal["shoulder", "bottom_hem", "neck_point", "solid", "dotted", "neckline", "inward"]
-Outcome = Literal["ok", "grasp_failure", "motion_failure", "release_failure"]
+# no_candidates: the perception found no candidate pair (/v1/grasp's no-candidate-pair), so
+# nothing was grasped; like the failures, a trial with such a step is kept and not counted.
+Outcome = Literal["ok", "grasp_failure", "motion_failure", "release_failure", "no_candidates"]
 Source = Literal["human", "robot"]
 Policy = Literal["sis", "sis-init", "sis-no-seams", "random"]
 Attribution = Literal["first_step", "every_step"]

@@ -87,7 +87,8 @@ class Step(Base):
     __table_args__ = (
         UniqueConstraint("trial_id", "index", name="uq_steps_trial_index"),
         CheckConstraint(
-            "outcome IN ('ok', 'grasp_failure', 'motion_failure', 'release_failure')",
+            "outcome IN ('ok', 'grasp_failure', 'motion_failure', 'release_failure', "
+            "'no_candidates')",
             name="ck_steps_outcome",
         ),
     )

@@ -33,7 +33,9 @@ class StepItem(BaseModel):
     right: tuple[float, float] | None = None
     ncov: float | None = Field(None, ge=0, le=1.5)
     iou: float | None = Field(None, ge=0, le=1)
-    outcome: Literal["ok", "grasp_failure", "motion_failure", "release_failure"] = "ok"
+    outcome: Literal[
+        "ok", "grasp_failure", "motion_failure", "release_failure", "no_candidates"
+    ] = "ok"
 
 
 class TrialItem(BaseModel):
