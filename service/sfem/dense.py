@@ -37,6 +37,7 @@ from service.sfem.vocabulary import CROSSING_TYPES, SEAM_TYPES
 
 DENSE_CHECKPOINT_VERSION = 1
 HEATMAP_PRIOR = 0.05
+CROSSING_WEIGHT = 2.0
 
 
 class DenseConfig(BaseModel):
@@ -200,7 +201,8 @@ def dense_loss(
     if seams.shape[1]:
         parts["seams"] = seam_loss(seams, targets["seams"])
     if crossings.shape[1]:
-        parts["crossings"] = focal_loss(crossings, targets["crossings"])
+        # Weighted up: a few crossing centres an image against thousands of seam pixels.
+        parts["crossings"] = CROSSING_WEIGHT * focal_loss(crossings, targets["crossings"])
     total = sum(parts.values())
     return total, {k: float(v.detach()) for k, v in parts.items()}
 

@@ -204,10 +204,11 @@ class DenseDataset:
         m = sample_geometry(rng, sample.width, sample.height, cfg.imgsz, self.augmentation)
         if not self.train or cfg.crop >= cfg.imgsz:
             return m
-        # A window near the garment (its labels' centre) most of the time, anywhere otherwise.
+        # A window near the garment (its labels' centre) half of the time, anywhere otherwise:
+        # windows of bare table, its edges and the floor teach what is not a seam.
         points = [(s.x1, s.y1) for s in sample.segments] + [(s.x2, s.y2) for s in sample.segments]
         points += [(c[1], c[2]) for c in sample.crossings]
-        if points and rng.random() < 0.85:
+        if points and rng.random() < 0.5:
             centre = (m @ np.array([*np.mean(points, axis=0), 1.0]))[:2]
             centre = centre + rng.normal(0, cfg.crop / 6, 2)
         else:
