@@ -65,7 +65,11 @@ def test_show_writes_a_picture(tmp_path, capsys):
     )
     assert "segments" in capsys.readouterr().out
     with Image.open(out) as im:
-        assert im.size == (2 * 128 + 4, 128)  # the render and the labelled render
+        # the render and the labelled render side by side, the legend below them
+        from robot_client.sim.show import legend
+
+        key = legend(2 * 128 + 4, scale=128 / 640)
+        assert im.size == (2 * 128 + 4, 128 + key.size[1])
 
 
 def test_unknown_garment_kind_is_refused(tmp_path, capsys):
