@@ -25,6 +25,7 @@ from service.sfem.inference import (
     ModelLoadError,
     cuda_available,
     detections_from_rows,
+    onnx_session,
     to_input,
 )
 from service.sfem.vocabulary import split_sle_class
@@ -77,20 +78,7 @@ class DenseDetector:
         return self.card.config.crossing_types > 0
 
     def _load_onnx(self, threads: int):
-        import onnxruntime as ort
-
-        path = self.folder / self.card.onnx_file
-        if not path.is_file():
-            raise ModelLoadError(f"ONNX model not found: {path}")
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = threads
-        options.inter_op_num_threads = 1
-        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        try:
-            session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime raises its own untyped errors on bad files
-            raise ModelLoadError(f"cannot load ONNX model {path}: {exc}") from exc
-        name = session.get_inputs()[0].name
+        session, name = onnx_session(self.folder / self.card.onnx_file, threads)
         return lambda x: tuple(session.run(None, {name: x}))
 
     def _load_torch(self):

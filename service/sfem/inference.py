@@ -187,6 +187,26 @@ def cuda_available() -> bool:
     return torch.cuda.is_available()
 
 
+def onnx_session(path: Path, threads: int):
+    """An onnxruntime CPU session of ``path`` and its input name; a bad file is a load error."""
+    import onnxruntime as ort
+
+    if not path.is_file():
+        raise ModelLoadError(f"ONNX model not found: {path}")
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    # No busy-waiting between runs: on the shared 2-core CPU the spinning threads take
+    # time slices from the other models and the HTTP server (the same reason as
+    # OMP_WAIT_POLICY=PASSIVE for torch); measured with bench/sfem_latency.py.
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    try:
+        session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own untyped errors on bad files
+        raise ModelLoadError(f"cannot load ONNX model {path}: {exc}") from exc
+    return session, session.get_inputs()[0].name
+
+
 class Detector:
     """One trained SLE/SCD model folder, ready to detect on RGB images."""
 
@@ -208,23 +228,7 @@ class Detector:
         return self.card.task
 
     def _load_onnx(self, threads: int):
-        import onnxruntime as ort
-
-        path = self.folder / self.card.onnx_file
-        if not path.is_file():
-            raise ModelLoadError(f"ONNX model not found: {path}")
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = threads
-        options.inter_op_num_threads = 1
-        # No busy-waiting between runs: on the shared 2-core CPU the spinning threads take
-        # time slices from the other models and the HTTP server (the same reason as
-        # OMP_WAIT_POLICY=PASSIVE for torch); measured with bench/sfem_latency.py.
-        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        try:
-            session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime raises its own untyped errors on bad files
-            raise ModelLoadError(f"cannot load ONNX model {path}: {exc}") from exc
-        name = session.get_inputs()[0].name
+        session, name = onnx_session(self.folder / self.card.onnx_file, threads)
         return lambda x: session.run(None, {name: x})[0]
 
     def _load_torch(self):
