@@ -4,9 +4,9 @@
 looks, under one seed: the garment's colour and print (plain, stripes, a chest logo,
 text-like blocks, an all-over pattern, a two-tone body), a knit texture, the stitch lines
 of every seam, the table (white, light wood, grey laminate; sometimes small enough that
-the floor shows around it), the light (direction, softness, fall-off, colour), the arms'
-shadows at the sides, and the camera's blur, noise and JPEG artefacts. The renderer
-(``render.py``) calls the colour functions here per pixel.
+the floor shows around it; boxes, paper and cables at its edges), the light (direction,
+softness, fall-off, colour), the arms' shadows at the sides, and the camera's blur, noise
+and JPEG artefacts. The renderer (``render.py``) calls the colour functions here per pixel.
 
 Fabric is textured in uv space, one texture per panel and side (front and back panels
 overlap in uv, so they cannot share one). Seams are drawn into those textures as stitch
@@ -287,7 +287,7 @@ def _sample_table(rng: np.random.Generator, centre_xy: tuple[float, float]) -> T
     # Table tops vary in brightness much more than in hue.
     rgb = np.clip(np.asarray(base) + rng.normal(0, spread) + rng.normal(0, 0.012, 3), 0, 1)
     # Most photographs show the table filling the frame; some show its edge and the floor.
-    margin = (0.45, 0.9) if rng.random() < 0.35 else (1.2, 1.8)
+    margin = (0.4, 0.85) if rng.random() < 0.5 else (1.2, 1.8)
     x0 = centre_xy[0] - rng.uniform(*margin)
     x1 = centre_xy[0] + rng.uniform(*margin)
     y0 = centre_xy[1] - rng.uniform(*margin)
@@ -303,10 +303,106 @@ def _sample_table(rng: np.random.Generator, centre_xy: tuple[float, float]) -> T
         grain = _smooth_noise(rng, (ty, tx), 1.5, 40)
         shade += 0.012 * grain + 0.01 * np.sin(grain * 3.0)
     tex *= 1 + shade[..., None]
+    _add_clutter(tex, np.random.default_rng(rng.integers(2**63)), (x0, y0), centre_xy)
     floor = np.clip(
         np.asarray([0.30, 0.29, 0.28]) * rng.uniform(0.4, 1.4) + rng.normal(0, 0.015, 3), 0, 1
     )
     return Table(kind=kind, extent=(x0, y0, x1, y1), texture=np.clip(tex, 0, 1), floor_rgb=floor)
+
+
+CLUTTER_RGB = np.array(  # what lies around a garment in the photographs of real cells
+    [
+        [0.05, 0.05, 0.06],  # black boxes, power strips, monitor feet
+        [0.15, 0.15, 0.16],
+        [0.93, 0.93, 0.92],  # paper, white boxes
+        [0.62, 0.48, 0.32],  # cardboard
+        [0.45, 0.46, 0.48],  # grey plastic, metal
+        [0.20, 0.30, 0.55],  # a coloured object
+    ]
+)
+
+
+def _add_clutter(
+    tex: np.ndarray,
+    rng: np.random.Generator,
+    origin: tuple[float, float],
+    centre_xy: tuple[float, float],
+) -> None:
+    """Paint objects and cables into the table texture ``tex`` in place, away from the garment.
+
+    Real cells have boxes, power strips, paper and cables at the table's edges (the aRTF
+    photographs show them in most frames): straight edges and corners that are not seams,
+    which a seam detector trained on clean tables fires on. Each object is a rotated
+    rectangle with a darker rim and a soft shadow on one side; each cable a smooth dark
+    curve. Nothing is painted within 0.42 m of ``centre_xy``, where the garment lies.
+    """
+    if rng.random() < 0.25:  # some tables are clear
+        return
+    ty, tx = tex.shape[:2]
+
+    def to_px(xy: np.ndarray) -> np.ndarray:
+        return ((np.asarray(xy) - origin) / TABLE_TEXEL_M).astype(np.float32)
+
+    def away_point() -> np.ndarray:
+        r = rng.uniform(0.42, 0.85)
+        a = rng.uniform(0, 2 * np.pi)
+        return np.asarray(centre_xy) + r * np.array([np.cos(a), np.sin(a)])
+
+    for _ in range(int(rng.integers(2, 9))):
+        centre = away_point()
+        w, h = rng.uniform(0.03, 0.35), rng.uniform(0.03, 0.25)
+        angle = rng.uniform(0, 180) if rng.random() < 0.5 else rng.normal(0, 5)
+        rect = cv2.boxPoints(((0.0, 0.0), (w, h), angle)) + centre
+        # Keep the object out of the garment's disc: push it outwards until no edge is inside.
+        direction = (centre - centre_xy) / (np.linalg.norm(centre - centre_xy) + 1e-9)
+        for _ in range(20):
+            near = _distance_to_polygon(np.asarray(centre_xy, float), rect)
+            if near >= 0.42:
+                break
+            rect = rect + direction * (0.42 - near + 0.01)
+        poly = np.round(to_px(rect)).astype(np.int32)
+        colour = np.clip(CLUTTER_RGB[rng.integers(len(CLUTTER_RGB))] + rng.normal(0, 0.03, 3), 0, 1)
+        shadow = np.zeros((ty, tx), np.float32)
+        offset = rng.normal(0, 0.012, 2) / TABLE_TEXEL_M
+        cv2.fillPoly(shadow, [np.round(poly + offset).astype(np.int32)], 1.0)
+        shadow = cv2.GaussianBlur(shadow, (0, 0), 4)
+        tex *= (1 - 0.35 * shadow)[..., None]
+        cv2.fillPoly(tex, [poly], colour.tolist())
+        rim = tuple(float(c) for c in colour * rng.uniform(0.5, 0.8))
+        cv2.polylines(tex, [poly], True, rim, thickness=int(rng.integers(1, 4)))
+    for _ in range(int(rng.poisson(1.5))):
+        start = away_point()
+        heading = rng.uniform(0, 2 * np.pi)
+        pts = [start]
+        for _ in range(40):
+            heading += rng.normal(0, 0.25)
+            nxt = pts[-1] + 0.02 * np.array([np.cos(heading), np.sin(heading)])
+            if np.linalg.norm(nxt - centre_xy) < 0.42:
+                break
+            pts.append(nxt)
+        if len(pts) > 2:
+            grey = float(rng.uniform(0.03, 0.25))
+            cv2.polylines(
+                tex,
+                [np.round(to_px(np.array(pts))).astype(np.int32)],
+                False,
+                (grey, grey, grey),
+                thickness=int(rng.integers(2, 5)),
+                lineType=cv2.LINE_AA,
+            )
+
+
+def _distance_to_polygon(point: np.ndarray, polygon: np.ndarray) -> float:
+    """Distance from ``point`` to the closed ``polygon`` (K, 2); 0 inside it."""
+    if (
+        cv2.pointPolygonTest(polygon.astype(np.float32), (float(point[0]), float(point[1])), False)
+        >= 0
+    ):
+        return 0.0
+    a, b = polygon, np.roll(polygon, -1, axis=0)
+    ab = b - a
+    t = np.clip(np.sum((point - a) * ab, axis=1) / np.maximum(np.sum(ab * ab, axis=1), 1e-12), 0, 1)
+    return float(np.min(np.linalg.norm(a + t[:, None] * ab - point, axis=1)))
 
 
 # --- fabric textures --------------------------------------------------------------------

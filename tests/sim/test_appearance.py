@@ -1,0 +1,36 @@
+"""The table's clutter: objects and cables at the edges, never where the garment lies."""
+
+import numpy as np
+
+from robot_client.sim.appearance import TABLE_TEXEL_M, _add_clutter
+
+
+def _painted(seed: int, centre=(0.0, 0.0)) -> np.ndarray:
+    origin = (-1.0, -1.0)
+    size = round(2.0 / TABLE_TEXEL_M) + 1
+    tex = np.full((size, size, 3), 0.8, np.float32)
+    _add_clutter(tex, np.random.default_rng(seed), origin, centre)
+    return np.abs(tex - 0.8).max(axis=2) > 1e-3
+
+
+def _distances(size: int, centre=(0.0, 0.0)) -> np.ndarray:
+    ys, xs = np.mgrid[0:size, 0:size]
+    x = -1.0 + xs * TABLE_TEXEL_M - centre[0]
+    y = -1.0 + ys * TABLE_TEXEL_M - centre[1]
+    return np.hypot(x, y)
+
+
+def test_clutter_stays_out_of_the_garments_disc():
+    painted_any = 0
+    for seed in range(12):
+        painted = _painted(seed, centre=(0.1, -0.05))
+        d = _distances(painted.shape[0], centre=(0.1, -0.05))
+        painted_any += bool(painted.any())
+        # Shadows blur a few texels inward; the objects themselves stay outside 0.42 m.
+        assert not painted[d < 0.38].any(), seed
+    assert painted_any >= 6  # three tables in four carry clutter
+
+
+def test_clutter_is_deterministic_for_a_seed():
+    assert np.array_equal(_painted(3), _painted(3))
+    assert not np.array_equal(_painted(3), _painted(4))
