@@ -58,6 +58,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument(
         "--data-command", default="", help="the command that made the data (for the card)"
     )
+    t.add_argument(
+        "--no-garment",
+        action="store_true",
+        help="sle+scd1 without the garment head (for datasets without masks/)",
+    )
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     t.set_defaults(handler=run_train)
 
@@ -136,6 +141,7 @@ def run_train(args: argparse.Namespace) -> int:
             seed=args.seed,
             val_fraction=args.val_fraction,
             seam_map_dir=str(args.seam_maps) if args.seam_maps else None,
+            garment=not args.no_garment,
             data_command=args.data_command,
             train_command="sis " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
         )

@@ -226,6 +226,7 @@ class Sample:
     height: int
     segments: list[SegmentLabel]
     crossings: np.ndarray  # (N, 5) cls, cx, cy, w, h in original pixels
+    mask_path: Path | None = None  # the garment mask (DATASET.md ``masks/``), when there is one
 
 
 def read_samples(data_dir: Path) -> list[Sample]:
@@ -245,6 +246,7 @@ def read_samples(data_dir: Path) -> list[Sample]:
                 labels.height,
                 labels.segment_labels(),
                 crossings,
+                item.mask_path,
             )
         )
     if not samples:

@@ -12,6 +12,10 @@ into the same outputs:
   classes each piece into the 16 oriented categories, so the API's segments and boxes are
   exactly those of the paper's formulation.
 - **SCD1 head**: one CenterNet heatmap per crossing type (``CROSSING_TYPES``) on the image.
+- **Garment head** (optional, ``DenseConfig.garment``): the probability that a pixel is
+  garment. Seams and crossings only exist on the garment, so the decoder drops what the
+  other heads find off it (table edges, boxes, cables: ``dense_decode.gate_by_garment``).
+  It is a context map, not one of the paper's detectors; it costs one 1-channel head.
 - **SCD2**: the same network with only a crossing head, looking at the seam-map (the image
   with the SLE's segments drawn on it, ``seam_map.draw_seam_map``) at a smaller input size.
 
@@ -38,6 +42,7 @@ from service.sfem.vocabulary import CROSSING_TYPES, SEAM_TYPES
 DENSE_CHECKPOINT_VERSION = 1
 HEATMAP_PRIOR = 0.05
 CROSSING_WEIGHT = 2.0
+GARMENT_WEIGHT = 0.5
 
 
 class DenseConfig(BaseModel):
@@ -49,6 +54,7 @@ class DenseConfig(BaseModel):
     crossing_types: int = Field(len(CROSSING_TYPES), ge=0, description="SCD head maps")
     stride: Literal[2, 4] = Field(4, description="Output stride of the maps")
     head_channels: int = Field(32, ge=4)
+    garment: bool = Field(False, description="A garment-probability head (the decoder's gate)")
 
     @property
     def widths(self) -> tuple[int, int, int, int, int]:
@@ -66,8 +72,9 @@ class DenseConfig(BaseModel):
 class DenseSeamNet(nn.Module):
     """Encoder (C2f stages to stride 32, SPPF) and a U-Net decoder to ``config.stride``.
 
-    ``forward`` returns ``(seams, crossings)`` logits, each (N, C, S/stride, S/stride); a
-    head the config leaves out returns a (N, 0, ...) tensor so the outputs keep their places.
+    ``forward`` returns ``(seams, crossings)`` logits, each (N, C, S/stride, S/stride), and
+    with ``config.garment`` a third, ``garment`` (N, 1, ...); a seam or crossing head the
+    config leaves out returns a (N, 0, ...) tensor so the outputs keep their places.
     """
 
     def __init__(self, config: DenseConfig):
@@ -90,14 +97,15 @@ class DenseSeamNet(nn.Module):
         self.scd_head = (
             self._head(out, hidden, config.crossing_types) if config.crossing_types else None
         )
+        self.garment_head = self._head(out, hidden, 1, prior=0.5) if config.garment else None
 
     @staticmethod
-    def _head(c_in: int, hidden: int, c_out: int) -> nn.Sequential:
+    def _head(c_in: int, hidden: int, c_out: int, prior: float = HEATMAP_PRIOR) -> nn.Sequential:
         head = nn.Sequential(Conv(c_in, hidden, 3), nn.Conv2d(hidden, c_out, 1))
-        nn.init.constant_(head[-1].bias, -math.log((1 - HEATMAP_PRIOR) / HEATMAP_PRIOR))
+        nn.init.constant_(head[-1].bias, -math.log((1 - prior) / prior))
         return head
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
         x2 = self.stem(x)
         x4 = self.down4(x2)
         x8 = self.down8(x4)
@@ -111,6 +119,8 @@ class DenseSeamNet(nn.Module):
         empty = y[:, :0]
         seams = self.sle_head(y) if self.sle_head is not None else empty
         crossings = self.scd_head(y) if self.scd_head is not None else empty
+        if self.garment_head is not None:
+            return seams, crossings, self.garment_head(y)
         return seams, crossings
 
 
@@ -136,6 +146,9 @@ class DenseModelCard(BaseModel):
     min_segment_px: float = Field(8.0, ge=0, description="Shortest segment kept, input pixels")
     max_deviation_px: float = Field(4.0, gt=0, description="Simplification tolerance, input px")
     crossing_box_px: float = Field(24.0, gt=0, description="Side of a crossing's box, input px")
+    garment_threshold: float = Field(
+        0.5, gt=0, lt=1, description="Garment probability below which detections are dropped"
+    )
     seam_map_source: str | None = Field(None, description="SCD2: 'ground_truth' or an SLE folder")
     dataset: str = ""
     data_command: str = ""
@@ -193,11 +206,22 @@ def seam_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return bce + dice.mean()
 
 
+def mask_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Plain per-pixel BCE plus a soft Dice: the garment is a large region, not a thin line."""
+    bce = F.binary_cross_entropy_with_logits(logits, target)
+    p = torch.sigmoid(logits)
+    inter = (p * target).sum(dim=(2, 3))
+    dice = 1 - (2 * inter + 1) / (p.sum(dim=(2, 3)) + target.sum(dim=(2, 3)) + 1)
+    return bce + dice.mean()
+
+
 def dense_loss(
-    model_out: tuple[torch.Tensor, torch.Tensor], targets: dict[str, torch.Tensor]
+    model_out: tuple[torch.Tensor, ...], targets: dict[str, torch.Tensor]
 ) -> tuple[torch.Tensor, dict[str, float]]:
-    seams, crossings = model_out
+    seams, crossings = model_out[0], model_out[1]
     parts: dict[str, torch.Tensor] = {}
+    if len(model_out) > 2:
+        parts["garment"] = GARMENT_WEIGHT * mask_loss(model_out[2], targets["garment"])
     if seams.shape[1]:
         parts["seams"] = seam_loss(seams, targets["seams"])
     if crossings.shape[1]:

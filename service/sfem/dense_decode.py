@@ -10,6 +10,10 @@ here in model-input pixels (cell centres: ``(i + 0.5) · stride``).
 
 Crossing heatmaps → crossings: 3×3 peaks above the threshold, most confident first, as
 CenterNet decodes (no NMS).
+
+Garment map → gate (``gate_by_garment``): a model with a garment head keeps only the
+segments that lie mostly on the garment and the crossings on or next to it; the map is
+widened by ``GATE_DILATION_CELLS`` first, since crossings sit on the garment's outline.
 """
 
 from __future__ import annotations
@@ -18,6 +22,9 @@ import numpy as np
 from scipy.ndimage import maximum_filter
 
 from service.sfem.geometry import SegmentLabel, simplify_polyline
+
+GATE_DILATION_CELLS = 2  # 8 px at stride 4: crossings lie on the outline, seams along it
+GATE_ON_FRACTION = 0.5  # share of a segment's points that must lie on the garment
 
 # 8-neighbourhood offsets (dy, dx)
 _STEPS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
@@ -32,58 +39,63 @@ def trace_skeleton(skeleton: np.ndarray) -> list[np.ndarray]:
 
     Paths run between end points (one neighbour) and junctions (three or more); a closed
     loop with neither is cut at one of its pixels. Every skeleton edge is walked once.
+    The neighbourhoods are computed with array operations; only the walk is a loop.
     """
     sk = np.asarray(skeleton, dtype=bool)
-    ys, xs = np.nonzero(sk)
-    if len(ys) == 0:
+    ys, xs = np.nonzero(sk)  # row-major: pixels in (y, x) order
+    n = len(ys)
+    if n == 0:
         return []
     h, w = sk.shape
-    on = set(zip(ys.tolist(), xs.tolist(), strict=True))
-
-    def neighbours(p: tuple[int, int]) -> list[tuple[int, int]]:
-        # A diagonal step is dropped where a path through a shared 4-neighbour exists, so a
-        # staircase or a corner is a chain, not a triangle of false junctions.
-        y, x = p
-        return [
-            (y + dy, x + dx)
-            for dy, dx in _STEPS
-            if 0 <= y + dy < h
-            and 0 <= x + dx < w
-            and (y + dy, x + dx) in on
-            and not (dy and dx and ((y + dy, x) in on or (y, x + dx) in on))
-        ]
-
-    degree = {p: len(neighbours(p)) for p in on}
-    nodes = {p for p, d in degree.items() if d != 2}
-    used: set[frozenset] = set()
+    index = np.full((h + 2, w + 2), -1, dtype=np.int64)
+    index[ys + 1, xs + 1] = np.arange(n)
+    # A diagonal step is dropped where a path through a shared 4-neighbour exists, so a
+    # staircase or a corner is a chain, not a triangle of false junctions.
+    columns = []
+    for dy, dx in _STEPS:
+        q = index[ys + 1 + dy, xs + 1 + dx]
+        if dy and dx:
+            q = np.where(
+                (index[ys + 1 + dy, xs + 1] >= 0) | (index[ys + 1, xs + 1 + dx] >= 0), -1, q
+            )
+        columns.append(q)
+    table = np.stack(columns, axis=1)
+    neighbours = [row[row >= 0].tolist() for row in table]
+    degree = (table >= 0).sum(axis=1)
+    is_node = degree != 2
+    used: set[tuple[int, int]] = set()
     paths: list[np.ndarray] = []
 
-    def walk(start: tuple[int, int], nxt: tuple[int, int]) -> list[tuple[int, int]]:
+    def edge(a: int, b: int) -> tuple[int, int]:
+        return (a, b) if a < b else (b, a)
+
+    def walk(start: int, nxt: int) -> list[int]:
         path = [start, nxt]
-        used.add(frozenset((start, nxt)))
+        used.add(edge(start, nxt))
         prev, cur = start, nxt
-        while cur not in nodes:
-            step = [q for q in neighbours(cur) if q != prev and frozenset((cur, q)) not in used]
+        while not is_node[cur]:
+            step = [q for q in neighbours[cur] if q != prev and edge(cur, q) not in used]
             if not step:
                 break
             prev, cur = cur, step[0]
-            used.add(frozenset((prev, cur)))
+            used.add(edge(prev, cur))
             path.append(cur)
             if cur == start:
                 break
         return path
 
-    for node in sorted(nodes):
-        if degree[node] == 0:
-            continue
-        for q in neighbours(node):
-            if frozenset((node, q)) not in used:
-                paths.append(np.array([(x, y) for y, x in walk(node, q)], dtype=np.float64))
+    def as_xy(path: list[int]) -> np.ndarray:
+        return np.stack([xs[path], ys[path]], axis=1).astype(np.float64)
+
+    for node in np.flatnonzero(is_node & (degree > 0)).tolist():
+        for q in neighbours[node]:
+            if edge(node, q) not in used:
+                paths.append(as_xy(walk(node, q)))
     # Loops with no node: start anywhere on them.
-    for p in sorted(on):
-        for q in neighbours(p):
-            if frozenset((p, q)) not in used:
-                paths.append(np.array([(x, y) for y, x in walk(p, q)], dtype=np.float64))
+    for p in range(n):
+        for q in neighbours[p]:
+            if edge(p, q) not in used:
+                paths.append(as_xy(walk(p, q)))
     return paths
 
 
@@ -170,3 +182,36 @@ def decode_crossings(
         ],
         axis=1,
     )
+
+
+def garment_gate_map(garment_logits: np.ndarray, threshold: float) -> np.ndarray:
+    """(h, w) bool: the garment map (1, h, w) or (h, w) above ``threshold``, widened."""
+    prob = sigmoid(np.asarray(garment_logits).reshape(np.asarray(garment_logits).shape[-2:]))
+    size = 2 * GATE_DILATION_CELLS + 1
+    return maximum_filter(prob, size=size, mode="nearest") >= threshold
+
+
+def gate_by_garment(
+    segments: list[tuple[SegmentLabel, float]],
+    rows: np.ndarray,
+    gate: np.ndarray,
+    stride: int,
+) -> tuple[list[tuple[SegmentLabel, float]], np.ndarray]:
+    """The segments and crossing rows (input pixels) that lie on the ``gate`` (h, w) map."""
+    h, w = gate.shape
+
+    def on(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+        cx = np.clip((np.asarray(xs) / stride - 0.5).round().astype(int), 0, w - 1)
+        cy = np.clip((np.asarray(ys) / stride - 0.5).round().astype(int), 0, h - 1)
+        return gate[cy, cx]
+
+    kept = []
+    for seg, score in segments:
+        n = max(2, int(np.hypot(seg.x2 - seg.x1, seg.y2 - seg.y1) / stride) + 1)
+        inside = on(np.linspace(seg.x1, seg.x2, n), np.linspace(seg.y1, seg.y2, n))
+        if inside.mean() >= GATE_ON_FRACTION:
+            kept.append((seg, score))
+    rows = np.asarray(rows).reshape(-1, 6)
+    if len(rows):
+        rows = rows[on(rows[:, 2], rows[:, 3])]
+    return kept, rows

@@ -4,7 +4,9 @@ A folder holds ``model.onnx``, ``checkpoint.pt`` and ``card.json`` (``DenseModel
 ``DenseDetector.analyse`` letterboxes an RGB image to the card's input size, runs the
 network once and decodes both heads (``dense_decode``): the SLE head's segments, classed
 into the 16 oriented categories by Algorithm 1, and the crossing head's crossings, all in
-the original image's pixels. Neither torch nor onnxruntime is imported until a folder is
+the original image's pixels. A model with a garment head keeps only what lies on the
+garment (``dense_decode.gate_by_garment``); ``DenseOutput.on_garment`` answers the same
+question for other detectors' points (SCD2's crossings). Neither torch nor onnxruntime is imported until a folder is
 loaded.
 """
 
@@ -16,7 +18,13 @@ from typing import Any
 
 import numpy as np
 
-from service.sfem.dense_decode import decode_crossings, decode_seams, sigmoid
+from service.sfem.dense_decode import (
+    decode_crossings,
+    decode_seams,
+    garment_gate_map,
+    gate_by_garment,
+    sigmoid,
+)
 from service.sfem.geometry import SegmentLabel, segment_to_box
 from service.sfem.inference import (
     Backend,
@@ -43,6 +51,18 @@ class DenseOutput:
     crossings: list[Detection]
     seam_prob: np.ndarray | None  # (T, h, w) probabilities on the output grid
     letterbox: Letterbox
+    gate: np.ndarray | None = None  # (h, w) bool: on (or next to) the garment; None: no head
+    stride: int = 4
+
+    def on_garment(self, x: float, y: float) -> bool:
+        """Whether the original-image point (x, y) lies on the gate (always, without one)."""
+        if self.gate is None:
+            return True
+        box = self.letterbox
+        h, w = self.gate.shape
+        cx = int(np.clip(round((x * box.scale + box.pad_x) / self.stride - 0.5), 0, w - 1))
+        cy = int(np.clip(round((y * box.scale + box.pad_y) / self.stride - 0.5), 0, h - 1))
+        return bool(self.gate[cy, cx])
 
 
 class DenseDetector:
@@ -102,21 +122,29 @@ class DenseDetector:
 
         @torch.inference_mode()
         def run(x: np.ndarray):
-            seams, crossings = model(torch.from_numpy(x).to(device))
-            return seams.float().cpu().numpy(), crossings.float().cpu().numpy()
+            return tuple(t.float().cpu().numpy() for t in model(torch.from_numpy(x).to(device)))
 
         return run
 
-    def maps(self, image_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, Letterbox]:
-        """Raw seam and crossing logits (C, h, w) of one image, and its letterbox."""
+    @property
+    def has_garment(self) -> bool:
+        return self.card.config.garment
+
+    def maps(
+        self, image_rgb: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, Letterbox]:
+        """Raw seam, crossing and garment logits (C, h, w) of one image (garment None
+        without its head), and the image's letterbox."""
         x, box = to_input(image_rgb, self.card.imgsz)
-        seams, crossings = self._run(np.ascontiguousarray(x, dtype=np.float32))
-        return seams[0], crossings[0], box
+        out = self._run(np.ascontiguousarray(x, dtype=np.float32))
+        garment = out[2][0] if len(out) > 2 else None
+        return out[0][0], out[1][0], garment, box
 
     def decode_input(
-        self, seams: np.ndarray, crossings: np.ndarray
-    ) -> tuple[list[tuple[SegmentLabel, float]], np.ndarray]:
-        """Segments and crossing rows in model-input pixels from the raw maps."""
+        self, seams: np.ndarray, crossings: np.ndarray, garment: np.ndarray | None = None
+    ) -> tuple[list[tuple[SegmentLabel, float]], np.ndarray, np.ndarray | None]:
+        """Segments and crossing rows in model-input pixels from the raw maps, gated by the
+        garment map when there is one; and the gate."""
         card = self.card
         stride = card.config.stride
         segs = (
@@ -136,7 +164,11 @@ class DenseDetector:
             if self.has_crossings
             else np.zeros((0, 6))
         )
-        return segs, rows
+        gate = None
+        if garment is not None:
+            gate = garment_gate_map(garment, card.garment_threshold)
+            segs, rows = gate_by_garment(segs, rows, gate, stride)
+        return segs, rows, gate
 
     def detect(self, image_rgb: np.ndarray) -> list[Detection]:
         """The crossing head's detections in the original image's pixels (an SCD's role)."""
@@ -145,8 +177,8 @@ class DenseDetector:
         return self.analyse(image_rgb).crossings
 
     def analyse(self, image_rgb: np.ndarray) -> DenseOutput:
-        seams, crossings, box = self.maps(image_rgb)
-        segs, rows = self.decode_input(seams, crossings)
+        seams, crossings, garment, box = self.maps(image_rgb)
+        segs, rows, gate = self.decode_input(seams, crossings, garment)
         found = []
         for seg, score in segs:
             orig = to_original_segment(seg, box)
@@ -163,6 +195,8 @@ class DenseDetector:
             detections_from_rows(rows),
             sigmoid(seams) if self.has_seams else None,
             box,
+            gate,
+            self.card.config.stride,
         )
 
 

@@ -9,7 +9,8 @@
   fully convolutional, so it serves the full ``imgsz`` input it never saw whole.
 - **Targets**: seams drawn as lines ``line_width_px`` wide into one map per seam type on
   the output grid; crossings as Gaussians of σ = ``crossing_sigma_px`` with exactly 1 at
-  the nearest cell (CenterNet's focal loss needs it).
+  the nearest cell (CenterNet's focal loss needs it); with ``garment`` (the default for
+  SLE+SCD1), the dataset's garment mask, area-averaged onto the output grid.
 - **Every epoch**: the validation loss and the metrics the card reports (seam-line IoU
   with lines 20 px at 1280, i.e. 10 px at 640; crossing precision and recall within the
   same radius), ``last.pt`` with everything ``--resume`` needs, and, when the validation
@@ -51,7 +52,13 @@ from service.sfem.dense import (
     dense_loss,
     parameter_count,
 )
-from service.sfem.dense_decode import decode_crossings, decode_seams, sigmoid
+from service.sfem.dense_decode import (
+    decode_crossings,
+    decode_seams,
+    garment_gate_map,
+    gate_by_garment,
+    sigmoid,
+)
 from service.sfem.evaluate import match_crossings, precision_recall, seam_line_iou
 from service.sfem.geometry import SegmentLabel, clip_segment, transform_segment
 from service.sfem.inference import warp_image
@@ -88,6 +95,7 @@ class DenseTrainConfig(BaseModel):
     crossing_sigma_px: float = Field(6.0, gt=0, description="Crossing Gaussian σ, input px")
     lambda_thres: float = Field(8.0, gt=0, description="Algorithm 1's λ at 640 (scaled)")
     seam_map_dir: str | None = Field(None, description="SCD2: SLE seam-maps (default: GT)")
+    garment: bool = Field(True, description="SLE+SCD1: a garment head, trained on the masks")
     data_command: str = ""
     train_command: str = ""
 
@@ -98,6 +106,7 @@ class DenseTrainConfig(BaseModel):
             stride=self.stride,
             seam_types=len(SEAM_TYPES) if self.task == "sle+scd1" else 0,
             crossing_types=len(CROSSING_TYPES),
+            garment=self.garment and self.task == "sle+scd1",
         )
 
     @property
@@ -171,6 +180,23 @@ def crossing_targets(
     return heat
 
 
+def garment_target(sample: Sample, matrix: np.ndarray, size: int, stride: int) -> np.ndarray:
+    """(1, size/stride, size/stride) float32: the moved garment mask, area-averaged."""
+    if sample.mask_path is None:
+        raise ValueError(
+            f"{sample.name} has no garment mask (DATASET.md masks/): train with --no-garment "
+            "or use a dataset with masks"
+        )
+    mask = cv2.imread(str(sample.mask_path), cv2.IMREAD_GRAYSCALE)
+    if mask is None or mask.shape != (sample.height, sample.width):
+        raise ValueError(f"{sample.name}: unreadable garment mask {sample.mask_path}")
+    moved = cv2.warpAffine(
+        (mask > 127).astype(np.float32), matrix[:2], (size, size), flags=cv2.INTER_LINEAR
+    )
+    cells = size // stride
+    return cv2.resize(moved, (cells, cells), interpolation=cv2.INTER_AREA)[None]
+
+
 class DenseDataset:
     """(image (3, S, S) float32, {"seams", "crossings"}) samples; random per (seed, epoch, index)."""
 
@@ -236,6 +262,8 @@ class DenseDataset:
             targets["seams"] = seam_targets(
                 sample.segments, matrix, self.size, cfg.stride, cfg.line_width_px
             )
+        if cfg.dense_config.garment:
+            targets["garment"] = garment_target(sample, matrix, self.size, cfg.stride)
         return image.transpose(2, 0, 1).astype(np.float32) / 255.0, targets
 
 
@@ -265,7 +293,7 @@ def export_onnx(model: DenseSeamNet, path: Path, imgsz: int, atol: float = ONNX_
             model,
             (example,),
             input_names=[INPUT_NAME],
-            output_names=["seams", "crossings"],
+            output_names=["seams", "crossings", "garment"][: len(expected)],
             dynamo=True,
             verbose=False,
         )
@@ -316,6 +344,7 @@ class EpochLog(BaseModel):
     seam_line_iou: float | None = None
     crossing_precision: float | None = None
     crossing_recall: float | None = None
+    garment_iou: float | None = None
     score: float
     predictions: int
     seconds: float
@@ -345,9 +374,11 @@ def validate(
     predictions = 0
     thickness = 20 * config.imgsz / 1280
     seen = 0
+    garment_ious: list[float] = []
     for images, targets in loader:
-        seams, crossings = model(images)
-        loss, _ = dense_loss((seams, crossings), targets)
+        outputs = model(images)
+        seams, crossings = outputs[0], outputs[1]
+        loss, _ = dense_loss(outputs, targets)
         total += float(loss) * len(images)
         count += len(images)
         for b in range(len(images)):
@@ -362,8 +393,8 @@ def validate(
                 config.imgsz,
                 Augmentation.none(),
             )
-            if seams.shape[1]:
-                segs = decode_seams(
+            segs = (
+                decode_seams(
                     sigmoid(seams[b].numpy()),
                     SEAM_TYPES,
                     config.stride,
@@ -371,6 +402,23 @@ def validate(
                     card.max_deviation_px,
                     card.min_segment_px,
                 )
+                if seams.shape[1]
+                else []
+            )
+            rows = decode_crossings(
+                crossings[b].numpy(), config.stride, card.crossing_threshold, card.crossing_box_px
+            )
+            if len(outputs) > 2:
+                logits = outputs[2][b].numpy()
+                target = targets["garment"][b, 0].numpy() > 0.5
+                pred = sigmoid(logits[0]) >= 0.5
+                union = (pred | target).sum()
+                if union:
+                    garment_ious.append(float((pred & target).sum() / union))
+                segs, rows = gate_by_garment(
+                    segs, rows, garment_gate_map(logits, card.garment_threshold), config.stride
+                )
+            if seams.shape[1]:
                 predictions += len(segs)
                 gt = [
                     m
@@ -380,9 +428,6 @@ def validate(
                 iou = seam_line_iou([s for s, _ in segs], gt, config.imgsz, config.imgsz, thickness)
                 if iou is not None:
                     ious.append(iou)
-            rows = decode_crossings(
-                crossings[b].numpy(), config.stride, card.crossing_threshold, card.crossing_box_px
-            )
             predictions += len(rows)
             gt_c = np.array(
                 [[c[0], *(matrix @ np.array([c[1], c[2], 1.0]))[:2]] for c in sample.crossings]
@@ -395,6 +440,7 @@ def validate(
         "seam_line_iou": iou,
         "crossing_precision": precision,
         "crossing_recall": recall,
+        "garment_iou": float(np.mean(garment_ious)) if garment_ious else None,
         "score": val_score(iou, precision, recall, config.task),
         "predictions": predictions,
     }
@@ -421,7 +467,13 @@ def tune_thresholds(
     cached = []
     for i in range(len(dataset)):
         image, _ = dataset[i]
-        seams, crossings = model(torch.from_numpy(image)[None])
+        outputs = model(torch.from_numpy(image)[None])
+        seams, crossings = outputs[0], outputs[1]
+        gate = (
+            garment_gate_map(outputs[2][0].numpy(), card.garment_threshold)
+            if len(outputs) > 2
+            else None
+        )
         sample = dataset.samples[i]
         matrix = sample_geometry(
             np.random.default_rng(0), sample.width, sample.height, config.imgsz, Augmentation.none()
@@ -434,12 +486,12 @@ def tune_thresholds(
         gt_c = np.array(
             [[c[0], *(matrix @ np.array([c[1], c[2], 1.0]))[:2]] for c in sample.crossings]
         ).reshape(-1, 3)
-        cached.append((seams[0].numpy(), crossings[0].numpy(), gt, gt_c))
+        cached.append((seams[0].numpy(), crossings[0].numpy(), gt, gt_c, gate))
     sweep: dict = {"seam": {}, "crossing": {}}
     if card.config.seam_types:
         for t in SEAM_THRESHOLDS:
             ious = []
-            for seams, _, gt, _ in cached:
+            for seams, _, gt, _, gate in cached:
                 segs = decode_seams(
                     sigmoid(seams),
                     SEAM_TYPES,
@@ -448,6 +500,8 @@ def tune_thresholds(
                     card.max_deviation_px,
                     card.min_segment_px,
                 )
+                if gate is not None:
+                    segs, _ = gate_by_garment(segs, np.zeros((0, 6)), gate, config.stride)
                 iou = seam_line_iou([s for s, _ in segs], gt, config.imgsz, config.imgsz, thickness)
                 if iou is not None:
                     ious.append(iou)
@@ -455,8 +509,10 @@ def tune_thresholds(
         card.seam_threshold = float(max(SEAM_THRESHOLDS, key=lambda t: sweep["seam"][str(t)]))
     for t in CROSSING_THRESHOLDS:
         counts = np.zeros(3, dtype=int)
-        for _, crossings, _, gt_c in cached:
+        for _, crossings, _, gt_c, gate in cached:
             rows = decode_crossings(crossings, config.stride, t, card.crossing_box_px)
+            if gate is not None:
+                _, rows = gate_by_garment([], rows, gate, config.stride)
             counts += match_crossings(rows[:, :4], gt_c, thickness)
         precision, recall = precision_recall(*counts.tolist())
         sweep["crossing"][str(t)] = val_score(None, precision, recall, "scd2")
@@ -486,6 +542,14 @@ def train_dense(config: DenseTrainConfig, resume: bool = False) -> DenseModelCar
     samples: list[Sample] = []
     for folder in config.data:
         samples += read_samples(Path(folder))
+    if config.dense_config.garment:
+        unmasked = [s.name for s in samples if s.mask_path is None]
+        if unmasked:
+            raise ValueError(
+                f"the garment head needs the garment masks (DATASET.md masks/), but {len(unmasked)} "
+                f"image(s) have none (first: {unmasked[0]}): use a dataset with masks or "
+                "--no-garment"
+            )
     train_samples, val_samples = split_by_garment(samples, config.val_fraction)
     model = DenseSeamNet(config.dense_config)
     optimizer = torch.optim.AdamW(
@@ -509,7 +573,7 @@ def train_dense(config: DenseTrainConfig, resume: bool = False) -> DenseModelCar
         if state.get("version") != DENSE_CHECKPOINT_VERSION:
             raise ValueError(f"{last} is not a version {DENSE_CHECKPOINT_VERSION} dense checkpoint")
         before = DenseTrainConfig.model_validate(state["config"])
-        for key in ("task", "imgsz", "base_channels", "stride"):
+        for key in ("task", "imgsz", "base_channels", "stride", "garment"):
             if getattr(before, key) != getattr(config, key):
                 raise ValueError(
                     f"--resume: {key} was {getattr(before, key)!r}, now {getattr(config, key)!r}"

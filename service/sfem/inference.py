@@ -388,10 +388,12 @@ class SeamPipeline:
 
         sle, scd1_model = self.models["sle"], self.models["scd1"]
         shared = None
+        on_garment = None  # a dense SLE with a garment head: its gate, for SCD2's crossings too
         if hasattr(sle, "analyse"):
             # A dense SLE: one pass gives the seams and, when SCD1 shares it, its crossings.
             out = timed("sle", sle.analyse, image_rgb)
             found = out.segments
+            on_garment = out.on_garment if out.gate is not None else None
             if scd1_model is sle:
                 shared = out.crossings
         else:
@@ -402,6 +404,8 @@ class SeamPipeline:
             scd1 = shared if shared is not None else timed("scd1", scd1_model.detect, image_rgb)
             groups.append(detections_to_crossings(scd1))
         scd2 = timed("scd2", self.models["scd2"].detect, seam_map)
+        if on_garment is not None:
+            scd2 = [d for d in scd2 if on_garment(d.cx, d.cy)]
         groups.append(detections_to_crossings(scd2))
         crossings = merge_crossings(*groups, per_type=self.crossings_per_type)
         segments = (

@@ -40,11 +40,20 @@ from service.sfem.vocabulary import sle_class
 LINE_COLOURS = {"solid": (20, 20, 20), "dotted": (240, 240, 240)}
 
 
-def write_tiny_dataset(root: Path, count: int = 6, size: tuple[int, int] = (64, 48), seed: int = 0):
-    """A DATASET.md folder of ``count`` small images with drawn seams and their labels."""
+def write_tiny_dataset(
+    root: Path,
+    count: int = 6,
+    size: tuple[int, int] = (64, 48),
+    seed: int = 0,
+    masks: bool = False,
+):
+    """A DATASET.md folder of ``count`` small images with drawn seams and their labels;
+    with ``masks``, a garment mask each: a disc of radius 16 px around the seams' corner."""
     rng = np.random.default_rng(seed)
     width, height = size
     (root / "images").mkdir(parents=True, exist_ok=True)
+    if masks:
+        (root / "masks").mkdir(exist_ok=True)
     for i in range(count):
         image = np.full((height, width, 3), 128, np.uint8)
         image[:] = rng.integers(90, 170, size=3, dtype=np.uint8)
@@ -56,8 +65,13 @@ def write_tiny_dataset(root: Path, count: int = 6, size: tuple[int, int] = (64, 
             cv2.line(image, p1, p2, LINE_COLOURS[type], 2)
         name = f"img{i:02d}"
         Image.fromarray(image).save(root / "images" / f"{name}.png")
+        if masks:
+            mask = np.zeros((height, width), np.uint8)
+            cv2.circle(mask, (round(x0), round(y0)), 16, 255, -1)
+            Image.fromarray(mask).save(root / "masks" / f"{name}.png")
         labels = ImageLabels(
             image=f"images/{name}.png",
+            mask=f"masks/{name}.png" if masks else None,
             width=width,
             height=height,
             segments=[

@@ -13,12 +13,19 @@ import pytest
 import torch
 
 from service.sfem.dense import DenseConfig, DenseModelCard, DenseSeamNet, is_dense_folder
-from service.sfem.dense_decode import decode_crossings, decode_seams, trace_skeleton
+from service.sfem.dense_decode import (
+    decode_crossings,
+    decode_seams,
+    garment_gate_map,
+    gate_by_garment,
+    trace_skeleton,
+)
 from service.sfem.dense_infer import DenseDetector, load_detector
 from service.sfem.dense_train import (
     DenseTrainConfig,
     crossing_targets,
     garment_of,
+    garment_target,
     seam_targets,
     split_by_garment,
     train_dense,
@@ -136,7 +143,9 @@ def test_split_by_garment_never_puts_one_garment_on_both_sides(tmp_path):
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory) -> Path:
-    return write_tiny_dataset(tmp_path_factory.mktemp("dense") / "data", count=10, size=(64, 64))
+    return write_tiny_dataset(
+        tmp_path_factory.mktemp("dense") / "data", count=10, size=(64, 64), masks=True
+    )
 
 
 def quiet_train(config: DenseTrainConfig, resume: bool = False) -> DenseModelCard:
@@ -191,7 +200,79 @@ def test_onnx_and_torch_backends_agree(trained, data):
     onnx = DenseDetector(out, backend="onnx", threads=1)
     torch_ = DenseDetector(out, backend="torch")
     a, b = onnx.maps(image), torch_.maps(image)
-    assert np.abs(a[0] - b[0]).max() < 1e-3 and np.abs(a[1] - b[1]).max() < 1e-3
+    assert onnx.has_garment and a[2] is not None and a[2].shape == (1, 16, 16)
+    for x, y in zip(a[:3], b[:3], strict=True):
+        assert np.abs(x - y).max() < 1e-3
+
+
+# --- the garment head and its gate ------------------------------------------------------------
+
+
+def test_garment_target_is_the_moved_mask_on_the_output_grid(data):
+    from service.sfem.data import read_samples
+
+    sample = read_samples(data)[0]
+    mask = cv2.imread(str(sample.mask_path), cv2.IMREAD_GRAYSCALE) > 127
+    target = garment_target(sample, IDENTITY, 64, 4)
+    assert target.shape == (1, 16, 16) and 0 <= target.min() and target.max() <= 1
+    assert np.isclose(target.sum() * 16, mask.sum(), rtol=0.05)  # area kept (16 px a cell)
+    shifted = garment_target(sample, np.array([[1, 0, 8], [0, 1, 0], [0, 0, 1]], float), 64, 4)
+    assert np.allclose(shifted[0, :, 3:], target[0, :, 1:-2], atol=1e-3)  # 8 px = 2 cells
+
+
+def test_gate_keeps_what_lies_on_the_garment_and_drops_the_rest():
+    logits = np.full((1, 16, 16), -6.0)
+    logits[0, 4:12, 4:12] = 6.0  # garment: cells 4..11, i.e. 16..48 px
+    gate = garment_gate_map(logits, 0.5)
+    assert gate[2, 2] and not gate[1, 1]  # widened by GATE_DILATION_CELLS (2)
+    on = (SegmentLabel("solid", 20, 20, 40, 20), 0.9)
+    off = (SegmentLabel("solid", 0, 60, 30, 60), 0.8)  # a table edge
+    half = (SegmentLabel("dotted", 40, 30, 63, 30), 0.7)
+    rows = np.array(
+        [[0, 0.9, 47.0, 17.0, 8, 8], [1, 0.8, 60.0, 60.0, 8, 8], [2, 0.5, 10.0, 10.0, 8, 8]]
+    )
+    segs, kept = gate_by_garment([on, off, half], rows, gate, 4)
+    assert [s for s, _ in segs] == [on[0], half[0]]  # half: 5 of 7 points within the gate
+    assert kept[:, 0].tolist() == [0.0, 2.0]  # the crossing at 10 px is on the widened gate
+    assert gate_by_garment([], np.zeros((0, 6)), gate, 4)[1].shape == (0, 6)
+
+
+def test_training_the_garment_head_needs_masks(tmp_path):
+    bare = write_tiny_dataset(tmp_path / "bare", count=4, size=(64, 64))
+    with pytest.raises(ValueError, match="garment head needs the garment masks.*--no-garment"):
+        train_dense(tiny(bare, tmp_path / "out"))
+    card = quiet_train(tiny(bare, tmp_path / "out2", epochs=1, garment=False))
+    assert card.config.garment is False
+    detector = DenseDetector(tmp_path / "out2", threads=1)
+    assert not detector.has_garment
+    assert detector.maps(np.zeros((64, 64, 3), np.uint8))[2] is None
+    assert detector.analyse(np.zeros((64, 64, 3), np.uint8)).on_garment(0, 0)
+
+
+def test_pipeline_drops_scd2_crossings_off_the_garment(trained):
+    from service.sfem.dense_infer import DenseOutput
+    from service.sfem.inference import Detection, Letterbox
+
+    out, _ = trained
+    sle = load_detector(out)
+    gate = np.zeros((16, 16), bool)
+    gate[:8, :8] = True  # the top-left quarter of the 64 px input is garment
+
+    def analyse(image):
+        return DenseOutput([], [], None, Letterbox(1.0, 0, 0), gate, 4)
+
+    sle.analyse = analyse
+
+    class FakeSCD2:
+        folder, task = Path("scd2"), "scd2"
+
+        def detect(self, seam_map):
+            return [Detection(0, 0.9, 10.0, 10.0, 8, 8), Detection(1, 0.9, 50.0, 50.0, 8, 8)]
+
+    result = SeamPipeline(sle=sle, scd1=sle, scd2=FakeSCD2()).detect(
+        np.zeros((64, 64, 3), np.uint8)
+    )
+    assert [(c["x"], c["y"]) for c in result.crossings] == [(10.0, 10.0)]
 
 
 def test_resume_continues_from_last_epoch(data, tmp_path):
