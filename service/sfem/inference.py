@@ -198,7 +198,7 @@ def onnx_session(path: Path, threads: int):
     options.inter_op_num_threads = 1
     # No busy-waiting between runs: on the shared 2-core CPU the spinning threads take
     # time slices from the other models and the HTTP server (the same reason as
-    # OMP_WAIT_POLICY=PASSIVE for torch); measured with bench/sfem_latency.py.
+    # OMP_WAIT_POLICY=PASSIVE for torch); measured with bench/box_detector_latency.py.
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     try:
         session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
