@@ -250,6 +250,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
     for c in report.crossing_by_type:
         print(f"  {c.type:11s} gt {c.ground_truth:4d}  P {show(c.precision)}  R {show(c.recall)}")
     print(f"mAP@0.5 (16 oriented classes): {show(report.map50)}")
+    if report.garment_iou is not None:
+        print(f"garment IoU (the gate's map against the mask): {show(report.garment_iou)}")
     for c in report.per_class:
         if c.ground_truth or c.predictions:
             print(

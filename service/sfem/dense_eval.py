@@ -12,6 +12,8 @@ SCD2's on the seam-map drawn from the SLE's own segments, merged. Reported:
   SCD1 + SCD2), a match within the same radius as the line thickness; SCD1 alone too.
 - **mAP@0.5 per class** of the 16 oriented classes: the predicted segments classed by
   Algorithm 1 in model-input pixels against the ground-truth boxes (``segment_targets``).
+- **garment IoU** of a model with a garment head (the gate of its detections): its map at
+  0.5 against the labelled mask, on the model's output grid.
 """
 
 from __future__ import annotations
@@ -68,6 +70,7 @@ class PipelineReport(BaseModel):
     scd1_recall: float | None
     map50: float | None
     per_class: list[ClassAP]
+    garment_iou: float | None = Field(None, description="The garment head's map vs the mask")
     seconds_per_image: float
     created_at: datetime = Field(default_factory=lambda: datetime.now(UTC))
 
@@ -97,7 +100,7 @@ def evaluate_pipeline(
     sle = pipeline.models["sle"]
     imgsz = sle.card.imgsz
     lam = sle.card.lambda_thres
-    ious, baseline = [], []
+    ious, baseline, garment_ious = [], [], []
     merged_counts = {t: np.zeros(3, dtype=int) for t in range(len(CROSSING_TYPES))}
     scd1_counts = np.zeros(3, dtype=int)
     gt_per_type = np.zeros(len(CROSSING_TYPES), dtype=int)
@@ -120,6 +123,7 @@ def evaluate_pipeline(
         iou = seam_line_iou(predicted, gt_segments, w, h, thickness)
         if iou is not None:
             ious.append(iou)
+        mask = None
         if item.mask_path is not None and item.mask_path.exists():
             with Image.open(item.mask_path) as im:
                 mask = np.asarray(im.convert("L")) > 127
@@ -145,9 +149,10 @@ def evaluate_pipeline(
         # SCD1 alone, on the image
         scd1 = pipeline.models["scd1"]
         if scd1 is not None:
-            found = (
-                scd1.analyse(image).crossings if hasattr(scd1, "analyse") else scd1.detect(image)
-            )
+            analysed = scd1.analyse(image) if hasattr(scd1, "analyse") else None
+            found = analysed.crossings if analysed is not None else scd1.detect(image)
+            if analysed is not None and analysed.garment_prob is not None and mask is not None:
+                garment_ious.append(grid_iou(analysed.garment_prob >= 0.5, mask, analysed))
             c1 = detections_to_crossings(found)
             c1 = merge_crossings(c1, per_type=pipeline.crossings_per_type)
             r1 = np.array(
@@ -214,5 +219,17 @@ def evaluate_pipeline(
         scd1_recall=r1,
         map50=float(np.mean(aps)) if aps else None,
         per_class=per_class,
+        garment_iou=float(np.mean(garment_ious)) if garment_ious else None,
         seconds_per_image=seconds,
     )
+
+
+def grid_iou(predicted: np.ndarray, mask: np.ndarray, analysed) -> float:
+    """IoU of a (h, w) output-grid map with an original-size mask moved onto that grid."""
+    h, w = predicted.shape
+    box = analysed.letterbox
+    size = h * analysed.stride
+    moved = cv2.warpAffine(mask.astype(np.float32), box.matrix[:2], (size, size))
+    target = cv2.resize(moved, (w, h), interpolation=cv2.INTER_AREA) >= 0.5
+    union = (predicted | target).sum()
+    return float((predicted & target).sum() / union) if union else 1.0

@@ -53,6 +53,7 @@ class DenseOutput:
     letterbox: Letterbox
     gate: np.ndarray | None = None  # (h, w) bool: on (or next to) the garment; None: no head
     stride: int = 4
+    garment_prob: np.ndarray | None = None  # (h, w) the garment head's probabilities
 
     def on_garment(self, x: float, y: float) -> bool:
         """Whether the original-image point (x, y) lies on the gate (always, without one)."""
@@ -197,6 +198,7 @@ class DenseDetector:
             box,
             gate,
             self.card.config.stride,
+            sigmoid(garment[0]) if garment is not None else None,
         )
 
 

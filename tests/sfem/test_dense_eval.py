@@ -1,0 +1,101 @@
+"""evaluate_pipeline: the served SFEM's metrics on a dataset, checked on known answers."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from service.sfem.dataset import load_dataset
+from service.sfem.dense_eval import evaluate_pipeline, grid_iou, outline_segments
+from service.sfem.inference import Letterbox, SeamResult
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_data_sfem import write_tiny_dataset
+
+
+class OraclePipeline:
+    """Answers each image with its own labels (or nothing), as the served pipeline would."""
+
+    def __init__(self, data: Path, empty: bool = False):
+        self.labels = {item.image_path.name: item.labels for item in load_dataset(data)}
+        self.empty = empty
+        self.crossings_per_type = 2
+        self.models = {
+            "sle": SimpleNamespace(card=SimpleNamespace(imgsz=64, lambda_thres=8.0), folder="o"),
+            "scd1": None,
+            "scd2": None,
+        }
+        self.images = iter(sorted(self.labels))
+
+    def detect(self, image):
+        labels = self.labels[next(self.images)]
+        if self.empty:
+            return SeamResult([], [], image)
+        segments = [
+            {**s.model_dump(), "orientation": "horizontal", "confidence": 0.9}
+            for s in labels.segments
+        ]
+        crossings = [{**c.model_dump(), "confidence": 0.9} for c in labels.crossings]
+        return SeamResult(segments, crossings, image)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> Path:
+    return write_tiny_dataset(
+        tmp_path_factory.mktemp("eval") / "d", count=4, size=(64, 64), masks=True
+    )
+
+
+def test_the_labels_themselves_score_perfectly(data):
+    report = evaluate_pipeline(OraclePipeline(data), data, progress=False)
+    assert report.images == 4
+    assert report.seam_line_iou == pytest.approx(1.0)
+    assert report.crossing_precision == pytest.approx(1.0)
+    assert report.crossing_recall == pytest.approx(1.0)
+    assert report.map50 is not None and report.map50 > 0.99
+    assert report.outline_baseline_iou is not None and 0 <= report.outline_baseline_iou < 1
+    assert report.line_thickness_px == pytest.approx(1.0)  # 20 px at 1280 → 1 px at 64
+    assert report.garment_iou is None  # no garment head
+
+
+def test_a_pipeline_that_finds_nothing_scores_zero(data):
+    report = evaluate_pipeline(OraclePipeline(data, empty=True), data, progress=False)
+    assert report.seam_line_iou == pytest.approx(0.0)
+    assert report.crossing_recall == pytest.approx(0.0)
+    assert report.crossing_precision is None  # nothing predicted: undefined, not 0 or 1
+
+
+def test_an_empty_dataset_is_refused(tmp_path):
+    from service.sfem.dataset import DatasetInfo, write_dataset_info
+
+    (tmp_path / "images").mkdir()
+    (tmp_path / "labels").mkdir()
+    write_dataset_info(tmp_path, DatasetInfo(name="none", created_by="tests", images=0))
+    with pytest.raises(ValueError, match="no images"):
+        evaluate_pipeline(OraclePipeline(tmp_path), tmp_path, progress=False)
+
+
+def test_outline_segments_follow_a_square_mask():
+    mask = np.zeros((64, 64), bool)
+    mask[16:48, 16:48] = True
+    segs = outline_segments(mask, 1.0)
+    assert len(segs) == 4
+    xs = sorted({round(v) for s in segs for v in (s.x1, s.x2)})
+    assert xs[0] in (16, 17) and xs[-1] in (47, 48)
+
+
+def test_grid_iou_moves_the_mask_onto_the_output_grid():
+    mask = np.zeros((32, 64), bool)  # letterboxed into 64²: scale 1, padded 16 rows on top
+    mask[:, :32] = True
+    analysed = SimpleNamespace(letterbox=Letterbox.fit(64, 32, 64), stride=4)
+    predicted = np.zeros((16, 16), bool)
+    predicted[4:12, :8] = True  # rows 16..48 px, columns 0..32 px
+    assert grid_iou(predicted, mask, analysed) == pytest.approx(1.0)
+    predicted[:, 8:] = True
+    assert grid_iou(predicted, mask, analysed) == pytest.approx(
+        64 / 192
+    )  # the 8 x 8 target in 192 cells
