@@ -4,7 +4,8 @@ Each photo in ``tests/data/real/`` (the SIS cell photo and the 30 aRTF photos) i
 to ``/v1/grasp`` of the service with its default (shipped) models. On a copy of each photo
 the sheet draws the seam-map (segments coloured by type), the merged crossings (circles:
 white shoulder, magenta bottom hem, cyan neck point) and the chosen pair (two filled
-yellow discs joined by a line). A pair counts as "on the shirt" when both points lie
+yellow discs joined by a line) and, for a model with a garment head, the outline of its
+garment gate (thin orange: detections outside it are dropped). A pair counts as "on the shirt" when both points lie
 inside the photo's annotated aRTF box (``artf-boxes.json``) and on the garment mask of the
 service's own segmentation (``service.coverage``); the SIS photo has no box, so only the
 mask. Prints one line a photo and a summary; writes the sheet.
@@ -44,8 +45,26 @@ def photos() -> list[Path]:
     return [DATA / "sis-cover-table-crop.png", *sorted((DATA / "artf-tshirts").glob("*.png"))]
 
 
-def draw(image: np.ndarray, answer: dict | None, scale: float) -> np.ndarray:
+def gate_in_image(detector, image: np.ndarray) -> np.ndarray | None:
+    """The SLE's garment gate as an (H, W) bool mask of ``image``; None without a head."""
+    analysed = detector.analyse(image)
+    if analysed.gate is None:
+        return None
+    box, size = analysed.letterbox, detector.card.imgsz
+    grid = cv2.resize(analysed.gate.astype(np.uint8), (size, size), interpolation=cv2.INTER_NEAREST)
+    h, w = image.shape[:2]
+    inverse = cv2.invertAffineTransform(box.matrix[:2])
+    return cv2.warpAffine(grid, inverse, (w, h), flags=cv2.INTER_NEAREST) > 0
+
+
+def draw(
+    image: np.ndarray, answer: dict | None, scale: float, gate: np.ndarray | None = None
+) -> np.ndarray:
     out = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC)
+    if gate is not None:
+        small = cv2.resize(gate.astype(np.uint8), (out.shape[1], out.shape[0]), cv2.INTER_NEAREST)
+        contours, _ = cv2.findContours(small, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(out, contours, -1, (255, 140, 0), 1, cv2.LINE_AA)
     if answer is None:
         return out
     thick = max(1, round(2 * scale / 2))
@@ -111,9 +130,13 @@ def main() -> None:
     from service.api.app import create_app
     from service.coverage.segmentation import segment_garment
     from service.settings import Settings
+    from service.sfem.dense_infer import load_detector
 
     boxes = json.loads((DATA / "artf-boxes.json").read_text())["boxes"]
     results, tiles = [], []
+    shipped = Settings()
+    sle_path = shipped.model_path(shipped.sle_model)
+    sle = load_detector(sle_path) if sle_path is not None else None
     with (
         tempfile.TemporaryDirectory() as tmp,
         TestClient(create_app(Settings(data_dir=Path(tmp)))) as client,
@@ -158,7 +181,10 @@ def main() -> None:
             verdict = (
                 "on shirt" if row["on_shirt"] else ("no pair" if answer is None else "OFF shirt")
             )
-            tiles.append(label(draw(image, answer, scale), f"{text}: {verdict}"))
+            gate = (
+                gate_in_image(sle, image) if sle is not None and hasattr(sle, "analyse") else None
+            )
+            tiles.append(label(draw(image, answer, scale, gate), f"{text}: {verdict}"))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     Image.fromarray(sheet(tiles, 4, 360)).save(args.out)
     if args.json:
