@@ -98,6 +98,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     v.add_argument("--limit", type=int, default=None, help="first N images only")
     v.add_argument("--out", type=Path, default=None, help="write the report here (JSON)")
+    v.add_argument(
+        "--record",
+        action="store_true",
+        help="also record the figures in the model cards (metrics.evaluation.DATASET)",
+    )
     v.set_defaults(handler=run_evaluate)
 
 
@@ -216,6 +221,42 @@ def show(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.3f}"
 
 
+PAPER_FIGURES = {  # Sec. V-A, real photographs
+    "seam_line_iou": 0.734,
+    "crossing_precision": 0.915,
+    "crossing_recall": 0.878,
+}
+
+
+def record_in_card(folder: Path, report) -> None:
+    """The report's headline figures into ``folder``'s card, beside the paper's."""
+    from service.sfem.dense import DenseModelCard, is_dense_folder
+
+    if not is_dense_folder(folder):
+        return
+    card = DenseModelCard.load(folder)
+    figures = report.model_dump(
+        include={
+            "dataset",
+            "categories",
+            "images",
+            "seam_line_iou",
+            "outline_baseline_iou",
+            "crossing_precision",
+            "crossing_recall",
+            "scd1_precision",
+            "scd1_recall",
+            "map50",
+            "garment_iou",
+        },
+        mode="json",
+    )
+    figures["crossing_by_type"] = [c.model_dump() for c in report.crossing_by_type]
+    figures["paper_real"] = PAPER_FIGURES
+    card.metrics.setdefault("evaluation", {})[Path(report.dataset).name] = figures
+    card.save(folder)
+
+
 def run_evaluate(args: argparse.Namespace) -> int:
     from service.settings import Settings
     from service.sfem.dense_eval import evaluate_pipeline
@@ -237,6 +278,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(report.model_dump_json(indent=2) + "\n")
+    if args.record:
+        for folder in {Path(d.folder).resolve() for d in pipeline.models.values() if d}:
+            record_in_card(folder, report)
     print(f"{report.images} images of {report.dataset} ({', '.join(report.categories)})")
     print(
         f"seam-line IoU ({report.line_thickness_px:g} px lines): {show(report.seam_line_iou)}"

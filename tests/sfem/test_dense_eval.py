@@ -99,3 +99,47 @@ def test_grid_iou_moves_the_mask_onto_the_output_grid():
     assert grid_iou(predicted, mask, analysed) == pytest.approx(
         64 / 192
     )  # the 8 x 8 target in 192 cells
+
+
+def test_evaluate_sfem_records_its_figures_in_the_cards(data, tmp_path, capsys):
+    import warnings
+
+    from service.cli import main
+    from service.sfem.dense import DenseModelCard
+    from service.sfem.dense_train import DenseTrainConfig, train_dense
+
+    folders = {}
+    for task in ("sle+scd1", "scd2"):
+        config = DenseTrainConfig(
+            task=task,
+            data=[str(data)],
+            out=str(tmp_path / task),
+            imgsz=64,
+            crop=64,
+            batch=4,
+            epochs=1,
+            base_channels=4,
+            val_fraction=0.5,
+            val_metric_images=2,
+            threads=1,
+        )
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            train_dense(config)
+        folders[task] = tmp_path / task
+    args = ["evaluate-sfem", "--data", str(data), "--sle", str(folders["sle+scd1"])]
+    args += ["--scd2", str(folders["scd2"]), "--out", str(tmp_path / "r.json"), "--record"]
+    assert main(args) == 0
+    assert "seam-line IoU" in capsys.readouterr().out
+    for folder in folders.values():
+        figures = DenseModelCard.load(folder).metrics["evaluation"][data.name]
+        assert figures["images"] == 4 and figures["paper_real"]["seam_line_iou"] == 0.734
+        assert figures["garment_iou"] is not None or folder == folders["scd2"]
+
+
+def test_evaluate_sfem_on_a_missing_folder_says_so(tmp_path, capsys):
+    from service.cli import main
+
+    args = ["evaluate-sfem", "--data", str(tmp_path / "nowhere"), "--sle", str(tmp_path)]
+    assert main([*args, "--scd2", str(tmp_path)]) == 2
+    assert "error:" in capsys.readouterr().err
