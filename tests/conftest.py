@@ -22,9 +22,10 @@ from service.api.app import create_app
 from service.db.engine import drop_schema, make_engine
 from service.settings import Settings
 
-# The services the suite starts load no detector unless a test names one; the shipped
-# models are loaded and checked by tests/sfem/test_shipped_models.py.
-for _setting in ("SIS_SLE_MODEL", "SIS_SCD1_MODEL", "SIS_SCD2_MODEL"):
+# The services the suite starts load no detector and import no decision-matrix prior
+# unless a test names one; the shipped models are loaded and checked by
+# tests/sfem/test_shipped_models.py, the prior's import by tests/service/test_matrix_prior.py.
+for _setting in ("SIS_SLE_MODEL", "SIS_SCD1_MODEL", "SIS_SCD2_MODEL", "SIS_MATRIX_PRIOR"):
     os.environ.setdefault(_setting, "")
 
 POSTGRES_URL = os.environ.get("SIS_TEST_POSTGRES_URL", "postgresql://postgres@127.0.0.1:5432/test")
@@ -60,7 +61,7 @@ def _postgres_reachable() -> None:
         )
 
 
-@pytest.fixture(params=["sqlite", "postgresql"])
+@pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.postgres)])
 def backend(request, tmp_path) -> Iterator[Backend]:
     if request.param == "sqlite":
         yield Backend("sqlite", f"sqlite:///{tmp_path / 'sis.sqlite3'}", None, tmp_path)

@@ -42,14 +42,23 @@ def robot(live):
 
 
 @pytest.fixture(scope="module")
-def browser():
-    """Debian's chromium under Playwright; a missing chromium fails the tests."""
+def _chromium():
+    """Debian's chromium under Playwright, one per module; a missing chromium fails the tests."""
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as playwright:
         chromium = launch_chromium(playwright)
         yield chromium
         chromium.close()
+
+
+@pytest.fixture
+def browser(request, _chromium):
+    """The module's Chromium, for tests marked ``browser`` only, so that
+    ``-m "not browser"`` leaves out every test that needs one."""
+    if request.node.get_closest_marker("browser") is None:
+        pytest.fail(f"{request.node.nodeid} uses the browser fixture: mark it browser")
+    return _chromium
 
 
 class Console:

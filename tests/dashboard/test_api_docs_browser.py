@@ -6,6 +6,8 @@ and recorded; the page must still list the API's operations.
 
 from __future__ import annotations
 
+import pytest
+
 from tests.dashboard.conftest import Console
 
 
@@ -28,6 +30,7 @@ def offline_page(browser, live):
     return page, Console(page), outside
 
 
+@pytest.mark.browser
 def test_docs_offline_lists_the_operations(browser, shared_live):
     page, console, outside = offline_page(browser, shared_live)
     page.goto(shared_live.url + "/docs")

@@ -11,6 +11,8 @@ import pytest
 from tests.dashboard.conftest import ROBOT_KEY, open_page
 from tests.dashboard.fill import post_trial
 
+pytestmark = pytest.mark.browser
+
 SIS_NCOVS = [[0.52, 0.80, 0.93], [0.55, 0.84, 0.95], [0.50, 0.78, 0.92], [0.56, 0.82, 0.96]]
 RANDOM_NCOVS = [[0.50, 0.55, 0.60], [0.40, 0.62, 0.70], [0.53, 0.50, 0.58], [0.47, 0.60, 0.65]]
 

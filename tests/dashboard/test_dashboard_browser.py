@@ -13,6 +13,8 @@ import pytest
 from tests.dashboard.conftest import ROBOT_KEY, VIEWER_KEY, open_page
 from tests.dashboard.fill import post_trial
 
+pytestmark = pytest.mark.browser
+
 HUMAN = [("shoulder", "shoulder"), ("bottom_hem", "bottom_hem"), ("shoulder", "neck_point")]
 
 

@@ -20,6 +20,8 @@ from tests.dashboard.conftest import ROBOT_KEY, VIEWER_KEY, open_page
 from tests.dashboard.fill import shirt_scene
 from tests.dashboard.live import LiveService
 
+pytestmark = pytest.mark.browser
+
 W, H = 320, 240
 
 

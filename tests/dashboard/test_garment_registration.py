@@ -4,6 +4,8 @@ its cell's garment at every start). Through the API, and seen on the demonstrati
 
 from __future__ import annotations
 
+import pytest
+
 from tests.dashboard.conftest import open_page
 from tests.dashboard.fill import shirt_scene
 
@@ -51,6 +53,7 @@ def test_a_refused_registration_is_still_refused_the_second_time(live, robot):
     assert robot.get("/v1/garments").json() == []
 
 
+@pytest.mark.browser
 def test_the_demonstration_page_lists_a_garment_registered_twice_once(browser, live, robot):
     flat = shirt_scene(3, spread=1.0).image_png
     first = register(robot, "sim-garment", flat).json()["id"]

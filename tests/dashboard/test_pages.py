@@ -87,5 +87,6 @@ def test_a_missing_chromium_is_an_error_that_says_how_to_install_it(monkeypatch,
         live.chromium_path()
 
 
+@pytest.mark.browser
 def test_the_browser_tests_use_debians_chromium():
     assert live.chromium_path().resolve().is_file()
