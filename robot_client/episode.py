@@ -46,6 +46,11 @@ from robot_client.service_client import (
 log = logging.getLogger(__name__)
 
 GT_SEAMS_SUFFIX = "+gt-seams"
+# The service's policies that choose on the garment mask, not on seams: the loop always
+# sends them the image (ground-truth seams mean nothing to them, so no +gt-seams).
+MASK_POLICIES = ("mask-random", "mask-farthest")
+# Policies whose choice is random: the loop sends each grasp a seed of its own stream.
+SEEDED_POLICIES = ("random", "mask-random")
 
 T = TypeVar("T")
 
@@ -128,9 +133,15 @@ class EpisodeRunner:
         self.garment_id = garment_id
         self.params = params or PrimitiveParams()
         self.rng = np.random.default_rng(seed)
+        # the random policies' grasp seeds: a stream apart, so Randomize draws the same
+        # numbers whichever policy runs (a comparison starts each trial from one state)
+        self.grasp_rng = np.random.default_rng(None if seed is None else [seed, 1])
         self.service_wait_s = service_wait_s
         self.poll_s = poll_s
         self.use_ground_truth = False
+        # False: no switch to ground-truth seams when the service has no detector (an
+        # evaluation whose configuration names the detector must not change its label)
+        self.fallback_to_ground_truth = True
         self._retry_after: float | None = None  # the last Retry-After of a failed flush
 
     # --- the service, waited for ---------------------------------------------------
@@ -180,20 +191,27 @@ class EpisodeRunner:
         return coverage
 
     def _grasp(self, image: np.ndarray) -> GraspDecision:
+        seed = int(self.grasp_rng.integers(2**31 - 1)) if self.policy in SEEDED_POLICIES else None
+
         def decide() -> GraspDecision:
-            if self.use_ground_truth:
+            if self.use_ground_truth and self.policy not in MASK_POLICIES:
                 return self.client.grasp_candidates(
                     api_candidates(self.cell.ground_truth()),
                     self.policy,
                     self.cell.name,
                     self.garment_id,
+                    seed=seed,
                 )
-            return self.client.grasp(image, self.policy, self.cell.name, self.garment_id)
+            return self.client.grasp(image, self.policy, self.cell.name, self.garment_id, seed=seed)
 
         try:
             return self._wait_for("grasp", decide)
         except NoDetector as exc:
-            if self.use_ground_truth or self.cell.ground_truth is None:
+            if (
+                self.use_ground_truth
+                or self.cell.ground_truth is None
+                or not self.fallback_to_ground_truth
+            ):
                 raise EpisodeError(
                     f"the service has no seam detector ({exc}) and the cell offers no ground-truth seams"
                 ) from exc
@@ -203,7 +221,8 @@ class EpisodeRunner:
 
     @property
     def trial_policy(self) -> str:
-        return self.policy + (GT_SEAMS_SUFFIX if self.use_ground_truth else "")
+        oracle = self.use_ground_truth and self.policy not in MASK_POLICIES
+        return self.policy + (GT_SEAMS_SUFFIX if oracle else "")
 
     # --- the loop --------------------------------------------------------------------
     def randomize(self) -> tuple[np.ndarray, float, int]:

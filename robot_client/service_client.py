@@ -157,7 +157,7 @@ class GraspDecision(BaseModel):
 
     left: PixelPoint
     right: PixelPoint
-    csst: tuple[str, str]
+    csst: tuple[str, str] | None = None  # none from the mask baselines (no seams)
     score: float | None = None
     matrix_version: int | None = None
     candidates: dict = Field(default_factory=dict)
@@ -330,12 +330,16 @@ class ServiceClient:
         policy: str = "sis",
         cell: str | None = None,
         garment_id: str | None = None,
+        seed: int | None = None,
     ) -> GraspDecision:
         """``POST /v1/grasp`` with the image; raises ``NoDetector`` when the service has no
-        detector (``detector-not-available``), and only then."""
+        detector (``detector-not-available``), and only then. ``seed`` makes a random
+        policy's choice repeatable."""
         form = {
             k: v for k, v in (("policy", policy), ("cell", cell), ("garment_id", garment_id)) if v
         }
+        if seed is not None:
+            form["seed"] = str(seed)
         files = {"image": ("image.png", encode_png(image), "image/png")}
         response = self._request("POST", "/v1/grasp", data=form, files=files)
         return _answer(GraspDecision, response)
@@ -346,10 +350,13 @@ class ServiceClient:
         policy: str = "sis",
         cell: str | None = None,
         garment_id: str | None = None,
+        seed: int | None = None,
     ) -> GraspDecision:
         """``POST /v1/grasp`` with a JSON ``candidates`` body (no image)."""
         body: dict[str, Any] = {"candidates": candidates, "policy": policy}
         body.update({k: v for k, v in (("cell", cell), ("garment_id", garment_id)) if v})
+        if seed is not None:
+            body["seed"] = seed
         response = self._request("POST", "/v1/grasp", json=body)
         return _answer(GraspDecision, response)
 
@@ -412,6 +419,10 @@ class ServiceClient:
 
     def get_trial(self, trial_id: str) -> dict:
         return self._request("GET", f"/v1/trials/{trial_id}").json()
+
+    def decision_matrix(self, **params: str) -> dict:
+        """``GET /v1/decision-matrix`` with its query (``sources``, ``policies``, ``cell``...)."""
+        return self._request("GET", "/v1/decision-matrix", params=params).json()
 
 
 def _answer(model: type[M], response: httpx.Response) -> M:

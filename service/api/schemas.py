@@ -19,7 +19,10 @@ DmType = Literal["shoulder", "bottom_hem", "neck_point", "solid", "dotted", "nec
 # nothing was grasped; like the failures, a trial with such a step is kept and not counted.
 Outcome = Literal["ok", "grasp_failure", "motion_failure", "release_failure", "no_candidates"]
 Source = Literal["human", "robot"]
-Policy = Literal["sis", "sis-init", "sis-no-seams", "random"]
+# service.dmim.policies.SERVED_POLICIES; the mask baselines need the image (multipart)
+Policy = Literal[
+    "sis", "sis-init", "sis-no-seams", "sis-ucb", "random", "mask-random", "mask-farthest"
+]
 Attribution = Literal["first_step", "every_step"]
 
 NCOV_MAX = (
@@ -133,14 +136,19 @@ class GraspRequest(Strict):
     cell: Text | None = Field(None, max_length=100)
     garment_id: Text | None = Field(None, max_length=36)
     seed: int | None = Field(
-        None, ge=0, le=SEED_MAX, description="Seed of the random policy, for reproducible baselines"
+        None,
+        ge=0,
+        le=SEED_MAX,
+        description="Seed of the random policies, for reproducible baselines",
     )
 
 
 class GraspResponse(BaseModel):
     left: Point
     right: Point
-    csst: tuple[str, str]
+    csst: tuple[str, str] | None = Field(
+        description="The chosen pair's CSST; none for the mask baselines (no seams)"
+    )
     score: float | None
     trials: int = Field(description="M_kl of the chosen CSST")
     policy: str
@@ -165,7 +173,9 @@ class TrialCreate(Strict):
 class StepCreate(Strict):
     index: int = Field(ge=1, le=1000)
     csst: tuple[DmType, DmType] | None = Field(
-        None, description="Required for an ok step; inward counts as dotted"
+        None,
+        description="Required for an ok step, except in a trial of a mask baseline "
+        "(mask-random, mask-farthest: no seams); inward counts as dotted",
     )
     left: Point | None = None
     right: Point | None = None
@@ -191,7 +201,8 @@ class StepCreate(Strict):
     @model_validator(mode="after")
     def _ok_step_is_complete(self) -> StepCreate:
         if self.outcome == "ok":
-            missing = [n for n in ("csst", "left", "right", "ncov") if getattr(self, n) is None]
+            # csst: checked against the trial's policy (service.db.store.add_step)
+            missing = [n for n in ("left", "right", "ncov") if getattr(self, n) is None]
             if missing:
                 raise ValueError(f"an ok step needs {', '.join(missing)}")
         return self

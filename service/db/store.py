@@ -29,6 +29,7 @@ from sqlalchemy.orm import Session, selectinload
 from service.db.engine import WRITE_OPTION
 from service.db.models import CellBackground, Garment, MatrixSum, MatrixVersion, Step, Trial
 from service.dmim import matrix as dm
+from service.dmim.policies import MASK_POLICIES
 from service.dmim.types import Csst
 
 _CLOSE_LOCK_KEY = 0x5153  # advisory lock id for matrix writes ("SIS")
@@ -197,6 +198,11 @@ def add_step(session: Session, trial_id: str, body: StepInput) -> tuple[Step, bo
         return existing, False
     if trial.status != "open":
         raise Conflict(f"trial {trial_id!r} is closed")
+    if body.outcome == "ok" and body.csst is None and trial.policy not in MASK_POLICIES:
+        raise Unprocessable(
+            f"an ok step needs csst (only the mask baselines {', '.join(MASK_POLICIES)} "
+            f"choose without seams); trial {trial_id!r} is of policy {trial.policy!r}"
+        )
     expected = len(trial.steps) + 1
     if body.index != expected:
         raise Conflict(

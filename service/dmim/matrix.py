@@ -24,7 +24,7 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-from service.dmim.policies import teaches_matrix
+from service.dmim.policies import MASK_POLICIES, teaches_matrix
 from service.dmim.types import DM_INDEX, Csst
 
 
@@ -48,12 +48,13 @@ class TrialRecord:
 
     @property
     def counted(self) -> bool:
-        """Closed, with at least one step, and no failure outcome."""
+        """Closed, with at least one step, and no failure outcome (and a CSST at step 1,
+        except for the mask baselines, which choose without seams)."""
         return (
             self.closed
             and len(self.steps) > 0
             and all(s.outcome == "ok" and s.ncov is not None for s in self.steps)
-            and self.steps[0].csst is not None
+            and (self.steps[0].csst is not None or self.policy in MASK_POLICIES)
         )
 
     @property

@@ -3,8 +3,11 @@
 U is learnt from human demonstrations and from the robot trials of the policies that
 select by the matrix (the DMIM policies): ``sis`` (SIS-Full), ``sis-init`` (Ab-MI: it
 selects by U_init, the demonstrations' matrix, and never reads its own trials back) and
-``sis-no-seams`` (Ab-SI: SCD2's crossings only). Every other robot policy is a baseline:
-``random`` (a random candidate pair), and any policy that ends in ``+gt-seams`` (the
+``sis-no-seams`` (Ab-SI: SCD2's crossings only), and ``sis-ucb`` (an exploring variant:
+an upper confidence bound on u_kl from M_kl, ``service.dmim.select``). Every other robot
+policy is a baseline: ``random`` (a random candidate pair), ``mask-random`` and
+``mask-farthest`` (a pair on the garment mask with no seams, ``service.dmim.baselines``),
+and any policy that ends in ``+gt-seams`` (the
 robot client's mark for a trial decided on the simulator's ground-truth seams instead of
 the detector's, the perception upper bound). A baseline's trials are stored, enter the
 per-step statistics and comparisons, and never change U: their outcomes say how good
@@ -17,8 +20,20 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-DMIM_POLICIES: frozenset[str] = frozenset({"sis", "sis-init", "sis-no-seams"})
-BASELINE_POLICIES: frozenset[str] = frozenset({"random"})
+DMIM_POLICIES: frozenset[str] = frozenset({"sis", "sis-init", "sis-no-seams", "sis-ucb"})
+MASK_POLICIES: tuple[str, ...] = ("mask-random", "mask-farthest")
+"""The baselines that choose on the garment mask (no seams, so their steps carry no CSST)."""
+BASELINE_POLICIES: frozenset[str] = frozenset({"random", *MASK_POLICIES})
+SERVED_POLICIES: tuple[str, ...] = (
+    "sis",
+    "sis-init",
+    "sis-no-seams",
+    "sis-ucb",
+    "random",
+    "mask-random",
+    "mask-farthest",
+)
+"""The policies ``POST /v1/grasp`` serves, in the order its error message lists them."""
 GT_SEAMS_SUFFIX = "+gt-seams"
 
 

@@ -13,6 +13,12 @@ decision-matrix types. Selection:
    candidate pair"); among equally distant pairs, the one found first in candidate order.
 4. ``left`` is the point with the smaller x (then the smaller y).
 
+``sis-ucb`` (an exploring variant, beyond the paper) replaces step 2's u_kl by an upper
+confidence bound, u_kl + c·sqrt(ln N / M_kl), with N the counted trials of the present
+CSSTs together and ``c = UCB_C``: a present CSST with no counted trial comes first (in the
+default order), and one with few trials is tried before a mediocre well-tried one. Steps
+3 and 4 are as above.
+
 Default order (used for ties and for CSSTs nobody has tried yet): the same-type crossing
 pairs first — shoulder–shoulder, bottom_hem–bottom_hem, neck_point–neck_point, the pairs
 the paper's demonstrations found best — then every other CSST row by row in the matrix's
@@ -28,7 +34,10 @@ import numpy as np
 from service.dmim.matrix import MatrixEntry
 from service.dmim.types import CROSSING_TYPES, DM_INDEX, DM_TYPES, Csst, all_cssts, dm_type
 
-POLICIES = ("sis", "sis-init", "sis-no-seams", "random")
+POLICIES = ("sis", "sis-init", "sis-no-seams", "sis-ucb", "random")
+UCB_C = 0.2
+"""The exploration weight of ``sis-ucb``: u_kl is a mean ncov (0..1), so a CSST tried once
+among ten trials gets a bonus of 0.3, one tried five times 0.14."""
 
 
 class NoCandidatePair(ValueError):
@@ -136,6 +145,45 @@ def select_pair(candidates: list[Candidate], matrix: list[MatrixEntry]) -> Selec
     csst, score, trials = rank_cssts(present, matrix)[0]
     group_k = [c for c in candidates if c.dm_type == csst[0]]
     group_l = [c for c in candidates if c.dm_type == csst[1]]
+    p, q = most_distant_pair(group_k, group_l, same=csst[0] == csst[1])
+    left, right = order_left_right(p, q)
+    return Selection(left, right, csst, score, trials)
+
+
+def ucb_ranked(
+    present: list[Csst], matrix: list[MatrixEntry], c: float = UCB_C
+) -> list[tuple[Csst, float, float | None, int]]:
+    """Present CSSTs by upper confidence bound, best first: (csst, bound, u_kl, M_kl).
+
+    An untried CSST's bound is infinite; ties go to more trials, then the default order.
+    """
+    scored = {e.csst: e for e in matrix if e.trials > 0}
+    total = sum(scored[k].trials for k in present if k in scored)
+    rows = []
+    for csst in present:
+        entry = scored.get(csst)
+        if entry is None:
+            rows.append((csst, float("inf"), None, 0))
+        else:
+            bonus = c * float(np.sqrt(np.log(max(total, 1)) / entry.trials))
+            rows.append((csst, entry.score + bonus, entry.score, entry.trials))
+    rows.sort(key=lambda r: (-r[1], -r[3], _DEFAULT_RANK[r[0]]))
+    return rows
+
+
+def select_ucb(
+    candidates: list[Candidate], matrix: list[MatrixEntry], c: float = UCB_C
+) -> Selection:
+    """The ``sis-ucb`` choice: the present CSST of highest bound, then its most distant pair."""
+    present = present_cssts(candidates)
+    if not present:
+        raise NoCandidatePair(
+            f"no candidate pair: {len(candidates)} candidate(s), need two (two of one type "
+            "for a same-type pair)"
+        )
+    csst, _, score, trials = ucb_ranked(present, matrix, c)[0]
+    group_k = [x for x in candidates if x.dm_type == csst[0]]
+    group_l = [x for x in candidates if x.dm_type == csst[1]]
     p, q = most_distant_pair(group_k, group_l, same=csst[0] == csst[1])
     left, right = order_left_right(p, q)
     return Selection(left, right, csst, score, trials)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import math
 
 import numpy as np
 import pytest
@@ -147,3 +148,84 @@ def test_bad_images_get_4xx_problem(client, endpoint, name):
 def test_multipart_without_image_field(client):
     r = client.post("/v1/grasp", files={"picture": ("a.png", b"x", "image/png")})
     assert r.status_code == 422 and "image" in r.json()["detail"]
+
+
+def shirt_png(h=120, w=160) -> bytes:
+    """A red shirt (a rectangle) on a grey table: what the mask baselines segment."""
+    image = np.empty((h, w, 3), np.uint8)
+    image[:] = (150, 150, 145)
+    image[30:90, 40:120] = (200, 40, 40)
+    buffer = io.BytesIO()
+    Image.fromarray(image).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def test_the_mask_baselines_choose_on_the_garment_mask_without_a_detector(client):
+    r = client.post(
+        "/v1/grasp",
+        data={"policy": "mask-farthest"},
+        files={"image": ("i.png", shirt_png(), "image/png")},
+    )
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["csst"] is None and body["policy"] == "mask-farthest" and body["trials"] == 0
+    # the farthest contour pair of the 80×60 rectangle: two opposite corners
+    left, right = body["left"], body["right"]
+    assert math.dist((left["x"], left["y"]), (right["x"], right["y"])) == pytest.approx(
+        math.hypot(79, 59), abs=3
+    )
+    picks = []
+    for seed in (1, 1, 2):
+        r = client.post(
+            "/v1/grasp",
+            data={"policy": "mask-random", "seed": str(seed)},
+            files={"image": ("i.png", shirt_png(), "image/png")},
+        )
+        assert r.status_code == 200, r.text
+        b = r.json()
+        for p in (b["left"], b["right"]):
+            assert 38 <= p["x"] <= 121 and 28 <= p["y"] <= 91  # on the shirt
+        picks.append((b["left"]["x"], b["left"]["y"], b["right"]["x"], b["right"]["y"]))
+    assert picks[0] == picks[1] != picks[2]
+
+
+def test_the_mask_baselines_use_the_cells_background_when_it_has_one(client):
+    # the cell's "empty table" is this very image: against it nothing is garment
+    r = client.post(
+        "/v1/cells/cell-b/background", files={"image": ("t.png", shirt_png(), "image/png")}
+    )
+    assert r.status_code == 201, r.text
+    for cell, status in (("cell-b", 422), ("cell-c", 200)):  # cell-c has no background
+        r = client.post(
+            "/v1/grasp",
+            data={"policy": "mask-farthest", "cell": cell},
+            files={"image": ("i.png", shirt_png(), "image/png")},
+        )
+        assert r.status_code == status, r.text
+    assert "segmentation" in r.json()["timing_ms"]
+
+
+def test_a_mask_baseline_needs_the_image_and_an_unknown_policy_is_named(client):
+    r = grasp(client, {"crossings": SHOULDERS}, policy="mask-random")
+    assert r.status_code == 422 and "send the image" in r.json()["detail"]
+    r = client.post(
+        "/v1/grasp", data={"policy": "greedy"}, files={"image": ("i.png", shirt_png(), "image/png")}
+    )
+    assert r.status_code == 422
+    assert "unknown policy 'greedy'" in r.json()["detail"] and "mask-farthest" in r.json()["detail"]
+    blank = np.full((60, 80, 3), 150, np.uint8)
+    buffer = io.BytesIO()
+    Image.fromarray(blank).save(buffer, format="PNG")
+    r = client.post(
+        "/v1/grasp",
+        data={"policy": "mask-farthest"},
+        files={"image": ("i.png", buffer.getvalue(), "image/png")},
+    )
+    assert r.status_code == 422 and r.json()["type"].endswith("no-candidate-pair")
+
+
+def test_sis_ucb_tries_the_untried_csst_first(client):
+    run_trial(client, [0.9], csst=("shoulder", "shoulder"))
+    body = grasp(client, {"crossings": SHOULDERS + HEMS}, policy="sis-ucb").json()
+    assert body["csst"] == ["bottom_hem", "bottom_hem"] and body["trials"] == 0
+    assert grasp(client, {"crossings": SHOULDERS + HEMS}).json()["csst"] == ["shoulder", "shoulder"]

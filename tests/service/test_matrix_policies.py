@@ -1,12 +1,13 @@
 """Whose trials teach the decision matrix (service.dmim.policies): human demonstrations
-and the DMIM policies' trials change U; baseline trials (random, +gt-seams) are stored and
-compared and never change it. On SQLite and PostgreSQL."""
+and the DMIM policies' trials change U; baseline trials (random, mask-random,
+mask-farthest, +gt-seams) are stored and compared and never change it. On SQLite and
+PostgreSQL."""
 
 from __future__ import annotations
 
 import pytest
 
-from tests.service.helpers import run_trial
+from tests.service.helpers import run_trial, step_body
 
 ATTRIBUTIONS = ("first_step", "every_step")
 
@@ -40,13 +41,50 @@ def views(client) -> dict:
 CSSTS = [("shoulder", "shoulder"), ("solid", "dotted")]
 
 
+def mask_trial(client, policy: str, ncovs: list[float]) -> dict:
+    """A trial of a mask baseline: its ok steps have no CSST (no seams were used)."""
+    trial_id = client.post("/v1/trials", json={"source": "robot", "policy": policy}).json()["id"]
+    for i, ncov in enumerate(ncovs, start=1):
+        body = step_body(i, ncov)
+        del body["csst"]
+        r = client.post(f"/v1/trials/{trial_id}/steps", json=body)
+        assert r.status_code == 201, r.text
+    r = client.post(f"/v1/trials/{trial_id}/close", json={"flattened_early": False})
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def test_only_a_mask_baselines_ok_step_may_lack_its_csst(client):
+    for policy in ("sis", "random", "sis+gt-seams"):
+        trial_id = client.post("/v1/trials", json={"source": "robot", "policy": policy}).json()[
+            "id"
+        ]
+        body = step_body(1, 0.5)
+        del body["csst"]
+        r = client.post(f"/v1/trials/{trial_id}/steps", json=body)
+        assert r.status_code == 422, r.text
+        assert "an ok step needs csst" in r.json()["detail"]
+    body = step_body(1, 0.5, outcome="ok")
+    del body["csst"], body["left"]
+    trial_id = client.post("/v1/trials", json={"source": "robot", "policy": "mask-random"}).json()[
+        "id"
+    ]
+    r = client.post(f"/v1/trials/{trial_id}/steps", json=body)
+    assert r.status_code == 422 and "an ok step needs left" in r.text
+
+
 def test_baseline_trials_never_change_u(client):
     run_trial(client, [0.4, 0.6], source="human", policy="human", cssts=CSSTS)
     run_trial(client, [0.5, 0.7], policy="sis", cssts=CSSTS)
     before = views(client)
     assert before[("first_step", False)] == {("shoulder", "shoulder"): (pytest.approx(0.55), 2)}
-    for policy in ("random", "sis+gt-seams", "random+gt-seams", "sis-no-seams+gt-seams"):
+    for policy in ("random", "sis+gt-seams", "random+gt-seams", "sis-no-seams+gt-seams",
+                   "sis-ucb+gt-seams", "mask-random", "mask-farthest"):  # fmt: skip
         closed = run_trial(client, [0.95, 0.99], policy=policy, cssts=CSSTS)
+        assert closed["counted"] is True and closed["in_matrix"] is False
+        assert views(client) == before, policy
+    for policy in ("mask-random", "mask-farthest"):  # their own steps carry no CSST
+        closed = mask_trial(client, policy, [0.97, 0.98])
         assert closed["counted"] is True and closed["in_matrix"] is False
         assert views(client) == before, policy
     # stored and compared all the same
@@ -66,6 +104,7 @@ def test_baseline_trials_never_change_u(client):
         ("robot", "sis"),
         ("robot", "sis-init"),
         ("robot", "sis-no-seams"),
+        ("robot", "sis-ucb"),
     ],
 )
 def test_demonstrations_and_dmim_trials_change_u(client, source, policy):

@@ -12,9 +12,19 @@ from pydantic import ValidationError
 from service.api.deps import WriteRole, in_session
 from service.api.perception import detect_for_policy, read_image_form
 from service.api.problems import Problem
+from service.api.routes.coverage import _background
 from service.api.schemas import SEED_MAX, GraspRequest, GraspResponse, Point
+from service.coverage.segmentation import CoverageInputError, segment_garment
 from service.db import store
-from service.dmim.select import NoCandidatePair, candidates_from, select_pair, select_random
+from service.dmim.baselines import MASK_POLICIES, mask_pair
+from service.dmim.policies import SERVED_POLICIES
+from service.dmim.select import (
+    NoCandidatePair,
+    candidates_from,
+    select_pair,
+    select_random,
+    select_ucb,
+)
 
 router = APIRouter(tags=["perception and decision"])
 
@@ -49,6 +59,8 @@ def decide(
     try:
         if policy == "random":
             selection = select_random(pool, matrix, np.random.default_rng(seed))
+        elif policy == "sis-ucb":
+            selection = select_ucb(pool, matrix)
         else:
             selection = select_pair(pool, matrix)
     except NoCandidatePair as exc:
@@ -63,6 +75,35 @@ def decide(
         "matrix_version": version,
     }
     return fields, {"dmim": (time.perf_counter() - t0) * 1000.0}
+
+
+def mask_decision(
+    policy: str, image: np.ndarray, background: np.ndarray | None, seed: int | None
+) -> tuple[dict, dict]:
+    """A mask baseline's pair (``service.dmim.baselines``) on the garment mask of the image,
+    segmented against the cell's empty-table background when it has one of this size."""
+    t0 = time.perf_counter()
+    if background is not None and background.shape != image.shape:
+        background = None  # not this camera's background (another resolution): the image alone
+    try:
+        mask = segment_garment(image, background)
+    except CoverageInputError as exc:
+        raise Problem(422, "Unusable image", str(exc), "unusable-image") from None
+    t1 = time.perf_counter()
+    try:
+        pair = mask_pair(policy, mask, seed)
+    except NoCandidatePair as exc:
+        raise Problem(422, "No candidate pair", str(exc), "no-candidate-pair") from None
+    fields = {
+        "left": Point(x=pair.left[0], y=pair.left[1]),
+        "right": Point(x=pair.right[0], y=pair.right[1]),
+        "csst": None,
+        "score": None,
+        "trials": 0,
+        "policy": policy,
+    }
+    timing = {"segmentation": (t1 - t0) * 1000.0, "dmim": (time.perf_counter() - t1) * 1000.0}
+    return fields, timing
 
 
 @router.post(
@@ -91,8 +132,9 @@ def decide(
 )
 async def grasp(request: Request) -> GraspResponse:
     """A grasp pair: SFEM on the image, then DMIM; or DMIM alone on JSON ``candidates`` (at
-    most 256 segments and 256 crossings). Parsing, detection and selection run in the
-    thread pool."""
+    most 256 segments and 256 crossings). The mask baselines (``mask-random``,
+    ``mask-farthest``) take the image and no detector: the pair is chosen on the garment
+    mask. Parsing, detection and selection run in the thread pool."""
     content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
     start = time.perf_counter()
     if content_type == "application/json":
@@ -103,19 +145,42 @@ async def grasp(request: Request) -> GraspResponse:
             raise _validation_problem(exc) from None
         candidates = body.candidates.model_dump()
         policy, seed, timing = body.policy, body.seed, {}
+        if policy in MASK_POLICIES:
+            raise Problem(
+                422,
+                "Invalid request",
+                f"policy {policy!r} chooses on the garment mask: send the image "
+                "(multipart/form-data), not candidates",
+                "invalid-request",
+            )
     elif content_type == "multipart/form-data":
         image, form = await read_image_form(
             request, extra_fields=("policy", "cell", "garment_id", "seed")
         )
         policy = form.get("policy") or "sis"
-        if policy not in ("sis", "sis-init", "sis-no-seams", "random"):
+        if policy not in SERVED_POLICIES:
             raise Problem(
                 422,
                 "Invalid request",
-                f"unknown policy {policy!r}; use sis, sis-init, sis-no-seams or random",
+                f"unknown policy {policy!r}; use {', '.join(SERVED_POLICIES)}",
                 "invalid-request",
             )
         seed = _int_or_none(form.get("seed"))
+        if policy in MASK_POLICIES:  # no detector, no matrix: the garment mask alone
+            settings = request.app.state.settings
+            cell = form.get("cell") or None
+            background, version = await in_session(
+                request,
+                lambda session: (
+                    _background(session, settings, cell),
+                    store.matrix_version(session),
+                ),
+            )
+            fields, timing = await run_in_threadpool(mask_decision, policy, image, background, seed)
+            fields["matrix_version"] = version
+            request.app.state.metrics.grasps.labels(policy).inc()
+            timing["total"] = (time.perf_counter() - start) * 1000.0
+            return GraspResponse(**fields, candidates={}, timing_ms=timing)
         candidates, timing = await detect_for_policy(request, image, policy)
     else:
         raise Problem(

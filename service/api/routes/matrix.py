@@ -37,8 +37,9 @@ def parse_sources(sources: str | None) -> list[str]:
 
 
 POLICIES_DESCRIPTION = (
-    "Comma-separated DMIM policies (sis, sis-init, sis-no-seams) whose robot trials enter; "
-    "human demonstrations are chosen by sources. Baseline trials (random, +gt-seams) never "
+    "Comma-separated DMIM policies (sis, sis-init, sis-no-seams, sis-ucb) whose robot trials "
+    "enter; human demonstrations are chosen by sources. Baseline trials (random, mask-random, "
+    "mask-farthest, +gt-seams) never "
     "enter U, so naming one is a 422"
 )
 
