@@ -24,17 +24,24 @@ class StepSummary:
     ci95: tuple[float, float] | None
 
 
-def step_ncovs(trials: Sequence[Mapping], max_steps: int) -> list[list[float]]:
-    """ncov per step index 1..max_steps over the counted trials."""
+def step_values(
+    trials: Sequence[Mapping], max_steps: int, metric: str = "ncov"
+) -> list[list[float]]:
+    """``metric`` (ncov or iou) per step index 1..max_steps over the counted trials."""
     out: list[list[float]] = [[] for _ in range(max_steps)]
     for trial in trials:
         if not trial.get("counted"):
             continue
         for step in trial["steps"]:
-            index, ncov = step["index"], step.get("ncov")
-            if 1 <= index <= max_steps and ncov is not None and math.isfinite(ncov):
-                out[index - 1].append(float(ncov))
+            index, value = step["index"], step.get(metric)
+            if 1 <= index <= max_steps and value is not None and math.isfinite(value):
+                out[index - 1].append(float(value))
     return out
+
+
+def step_ncovs(trials: Sequence[Mapping], max_steps: int) -> list[list[float]]:
+    """ncov per step index 1..max_steps over the counted trials."""
+    return step_values(trials, max_steps, "ncov")
 
 
 def summarize(values: Sequence[float]) -> StepSummary:
@@ -93,3 +100,186 @@ def render(
             ps = [welch_greater(a, b) for a, b in zip(values[reference], values[name], strict=True)]
             lines.append(f"| {name} | " + " | ".join(_num(p) for p in ps) + " |")
     return "\n".join(lines) + "\n"
+
+
+# --- the full evaluation report (sis-robot eval) ------------------------------------
+METRICS = ("ncov", "iou")
+ALPHA = 0.05
+
+
+def _summary_dict(s: StepSummary, step: int) -> dict:
+    return {"step": step, "n": s.n, "mean": s.mean, "ci95": list(s.ci95) if s.ci95 else None}
+
+
+def evaluation_summary(
+    by_config: Mapping[str, Sequence[Mapping]], *, max_steps: int, reference: str
+) -> dict:
+    """The numbers of the report: per configuration and step, n, mean and 95 % interval of
+    ncov and IoU over the counted trials; per other configuration and step, the Welch p of
+    H1 "``reference`` beats it"; and where it does not (p ≥ 0.05, or no test possible)."""
+    values = {
+        name: {m: step_values(trials, max_steps, m) for m in METRICS}
+        for name, trials in by_config.items()
+    }
+    configs = {}
+    for name, trials in by_config.items():
+        configs[name] = {
+            "trials": len(trials),
+            "counted": sum(1 for t in trials if t.get("counted")),
+            **{
+                m: [
+                    _summary_dict(summarize(v), step)
+                    for step, v in enumerate(values[name][m], start=1)
+                ]
+                for m in METRICS
+            },
+        }
+    welch: dict[str, dict[str, list[float | None]]] = {}
+    not_beaten: list[dict] = []
+    if reference in values:
+        for name in values:
+            if name == reference:
+                continue
+            welch[name] = {}
+            for m in METRICS:
+                ps = [
+                    welch_greater(a, b)
+                    for a, b in zip(values[reference][m], values[name][m], strict=True)
+                ]
+                welch[name][m] = ps
+                for step, p in enumerate(ps, start=1):
+                    if p is None or p >= ALPHA:
+                        not_beaten.append({"against": name, "metric": m, "step": step, "p": p})
+    return {
+        "reference": reference,
+        "max_steps": max_steps,
+        "alpha": ALPHA,
+        "configs": configs,
+        "welch": welch,
+        "not_beaten": not_beaten,
+    }
+
+
+def _mean_cell(row: Mapping) -> str:
+    ci = "" if row["ci95"] is None else f" [{row['ci95'][0]:.3f}, {row['ci95'][1]:.3f}]"
+    return f"{_num(row['mean'])}{ci} (n={row['n']})"
+
+
+def _matrix_table(before: Mapping | None, after: Mapping) -> list[str]:
+    def cells(matrix: Mapping | None) -> dict[tuple[str, str], tuple[float, int]]:
+        if not matrix:
+            return {}
+        return {(e["k"], e["l"]): (e["score"], e["trials"]) for e in matrix["entries"]}
+
+    b, a = cells(before), cells(after)
+    keys = sorted(
+        set(a) | set(b), key=lambda kl: (after["types"].index(kl[0]), after["types"].index(kl[1]))
+    )
+    if not keys:
+        return ["no counted trial yet (every u_kl unset)"]
+
+    def show(d: dict, kl: tuple[str, str]) -> str:
+        return "—" if kl not in d else f"{d[kl][0]:.3f} ({d[kl][1]})"
+
+    lines = ["| CSST | before u (M) | after u (M) |", "|---|---|---|"]
+    for kl in keys:
+        lines.append(f"| {kl[0]}–{kl[1]} | {show(b, kl)} | {show(a, kl)} |")
+    return lines
+
+
+def render_evaluation(
+    summary: Mapping,
+    *,
+    command: str,
+    labels: Mapping[str, str],
+    about: Mapping[str, object],
+    matrices_before: Mapping[str, Mapping] | None,
+    matrices_after: Mapping[str, Mapping],
+    plots: Sequence[str] = (),
+) -> str:
+    """``report.md`` of ``sis-robot eval`` from :func:`evaluation_summary`'s numbers."""
+    ref = summary["reference"]
+    steps = range(1, summary["max_steps"] + 1)
+    head = "| configuration | " + " | ".join(f"step {t}" for t in steps) + " |"
+    rule = "|---|" + "---|" * summary["max_steps"]
+    lines = ["# Evaluation", "", "Made by:", "", "```", command, "```", ""]
+    lines += [f"- {k}: {v}" for k, v in about.items()]
+    lines += ["", "| configuration | what | trials | counted |", "|---|---|---|---|"]
+    for name, row in summary["configs"].items():
+        lines.append(f"| {name} | {labels.get(name, name)} | {row['trials']} | {row['counted']} |")
+    lines += [
+        "",
+        "Counted trials only (closed, every step `ok`; padded steps after an early flattening "
+        "enter with the flattened ncov and IoU); 95 % intervals from Student's t.",
+    ]
+    for m, title in (("ncov", "ncov"), ("iou", "IoU")):
+        lines += ["", f"## Mean {title} per step (95 % interval, n)", "", head, rule]
+        for name, row in summary["configs"].items():
+            lines.append(f"| {name} | " + " | ".join(_mean_cell(r) for r in row[m]) + " |")
+    for m, title in (("ncov", "ncov"), ("iou", "IoU")):
+        if not summary["welch"]:
+            break
+        lines += ["", f"## Right-tailed Welch's t-test p, H1: {ref} beats it ({title})", ""]
+        lines += [head.replace("configuration", "against"), rule]
+        for name, ps in summary["welch"].items():
+            lines.append(f"| {name} | " + " | ".join(_num(p) for p in ps[m]) + " |")
+    if summary["welch"]:
+        lines += ["", f"## Where {ref} does not beat a configuration (p ≥ {summary['alpha']})", ""]
+        if not summary["not_beaten"]:
+            lines.append(f"{ref} beats every other configuration at every step, in ncov and IoU.")
+        for name in summary["welch"]:
+            misses = [x for x in summary["not_beaten"] if x["against"] == name]
+            if not misses:
+                lines.append(f"- {name}: beaten at every step, in ncov and IoU.")
+                continue
+            parts = [f"{x['metric']} step {x['step']} (p = {_num(x['p'])})" for x in misses]
+            lines.append(f"- {name}: **not beaten** at " + ", ".join(parts) + ".")
+        lines += [
+            "",
+            "A p-value is missing (—) where a side has fewer than two counted trials at that "
+            "step; with few trials a real difference is often not significant.",
+        ]
+    for name, title in (("ncov.png", "ncov"), ("iou.png", "IoU")):
+        if name in plots:
+            lines += ["", f"![mean {title} per step, 95 % interval shaded]({name})"]
+    lines += ["", "## Decision matrix before and after", ""]
+    lines.append(
+        "u_kl (eq. 5, first-step attribution) and M_kl; `U`: what `sis` selects from "
+        "(demonstrations and every DMIM policy's trials), `U_init`: the demonstrations "
+        "alone (what `sis-init` selects from), `U[p]`: the demonstrations and policy p's "
+        "trials. Baseline trials never enter."
+    )
+    for key, after in matrices_after.items():
+        before = (matrices_before or {}).get(key)
+        lines += ["", f"### {key} (version {after['version']})", ""]
+        lines += _matrix_table(before, after)
+    return "\n".join(lines) + "\n"
+
+
+def plot_steps(summary: Mapping, metric: str, path, labels: Mapping[str, str]) -> None:
+    """A PNG of each configuration's mean ``metric`` per step with its 95 % interval shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=100)
+    for name, row in summary["configs"].items():
+        pts = [(r["step"], r["mean"], r["ci95"]) for r in row[metric] if r["mean"] is not None]
+        if not pts:
+            continue
+        xs = [p[0] for p in pts]
+        (line,) = ax.plot(
+            xs, [p[1] for p in pts], marker="o", label=f"{name} ({labels.get(name, name)})"
+        )
+        lo = [p[2][0] if p[2] else p[1] for p in pts]
+        hi = [p[2][1] if p[2] else p[1] for p in pts]
+        ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
+    ax.set_xlabel("step")
+    ax.set_ylabel(f"mean {metric} (95 % interval)")
+    ax.set_xticks(range(1, summary["max_steps"] + 1))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, format="png")
+    plt.close(fig)

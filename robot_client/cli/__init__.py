@@ -15,6 +15,8 @@ COMMAND_MODULES = (
     "robot_client.cli.ft",  # ft read
     "robot_client.cli.calibrate",  # calibrate
     "robot_client.cli.fake",  # fake rc8|rdt|gripper
+    "robot_client.cli.eval",  # eval
+    "robot_client.cli.demonstrate",  # demonstrate
 )
 
 
@@ -34,7 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    args.argv = argv  # the command as typed, for reports that say how they were made
     return int(args.handler(args) or 0)
 
 
