@@ -14,7 +14,6 @@ from typing import Annotated, Literal
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-
 # The detectors and the decision-matrix prior that ship with the project (models/).
 SHIPPED_MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
 
@@ -91,6 +90,12 @@ class Settings(BaseSettings):
     sam_model_type: str = "vit_b"
 
     # --- decision matrix -------------------------------------------------------------
+    matrix_prior: str | None = Field(
+        "decision_matrix",
+        description="U_init prior: a folder (name under models_dir or a path) whose "
+        "trials.json (a sis-trials file of human demonstrations) is imported at start into "
+        "a store that holds no demonstration yet; empty or a folder without trials.json: none",
+    )
     default_attribution: Literal["first_step", "every_step"] = Field(
         "first_step", description="Attribution of the matrix that POST /v1/grasp selects with"
     )

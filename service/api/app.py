@@ -1,7 +1,8 @@
 """The FastAPI application: lifespan resources, middleware, error shape and routers.
 
 ``create_app(settings)`` is the one entry point (the CLI, the tests and the ASGI server
-all use it). At start it opens the database, applies the Alembic migrations, and loads
+all use it). At start it opens the database, applies the Alembic migrations, imports the
+decision-matrix prior into a store without demonstrations (``import_prior``), and loads
 the seam detectors named in the settings.
 """
 
@@ -49,6 +50,41 @@ def load_pipeline(settings: Settings):
     return SeamPipeline.from_settings(settings)
 
 
+def import_prior(settings: Settings, engine) -> int:
+    """Import the U_init prior (``settings.matrix_prior``) into a store without demonstrations.
+
+    Returns the trials imported (0: no prior file, or the store already holds human
+    trials). Trial ids make a concurrent start of another replica harmless: whichever
+    commits second rolls back and serves on. A prior that cannot be read stops the start.
+    """
+    folder = settings.model_path(settings.matrix_prior)
+    path = folder / "trials.json" if folder is not None else None
+    if path is None or not path.is_file():
+        return 0
+    from sqlalchemy import func, select
+    from sqlalchemy.exc import IntegrityError
+    from sqlalchemy.orm import Session
+
+    from service.db.models import Trial
+    from service.db.trials_file import import_trials, read_trials_file
+
+    content = read_trials_file(path)
+    with Session(engine) as session:
+        held = session.scalar(
+            select(func.count()).select_from(Trial).where(Trial.source == "human")
+        )
+        if held:
+            return 0
+        try:
+            imported, _ = import_trials(session, content)
+            session.commit()
+        except IntegrityError:  # another replica imported the same trials meanwhile
+            session.rollback()
+            return 0
+    log.info("imported the decision-matrix prior %s: %d demonstration(s)", path, imported)
+    return imported
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
     api_keys = parse_keys(settings.api_keys)
@@ -67,6 +103,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             pool_timeout=settings.database_pool_timeout_s,
         )
         migrate.upgrade(engine)
+        import_prior(settings, engine)
         app.state.engine = engine
         app.state.sessionmaker = sessionmaker(engine, expire_on_commit=False)
         try:
