@@ -18,6 +18,8 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, Field, ValidationError, field_validator
 
+from sis_contract.files import describe_validation_error
+
 
 class CalibrationError(ValueError):
     """A calibration or marker file that cannot be used; the message says why."""
@@ -101,9 +103,7 @@ class Calibration(BaseModel):
 
 
 def _first_error(exc: ValidationError) -> str:
-    err = exc.errors()[0]
-    where = ".".join(str(p) for p in err["loc"]) or "file"
-    return f"{where}: {err['msg']}"
+    return describe_validation_error(exc, limit=1, top="file")
 
 
 def _apply(h: np.ndarray, points) -> np.ndarray:

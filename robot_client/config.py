@@ -34,6 +34,7 @@ from robot_client.cell import Cell, ThreadedExecutor
 from robot_client.motion import ApproachParams
 from robot_client.params import PrimitiveParams
 from robot_client.safety import SafetyLimits
+from sis_contract.files import describe_validation_error
 
 Point3 = tuple[float, float, float]
 
@@ -162,11 +163,7 @@ def load_cell_config(path: Path) -> CellConfig:
 
 
 def _describe(exc: ValidationError) -> str:
-    parts = []
-    for err in exc.errors()[:3]:
-        where = ".".join(str(p) for p in err["loc"]) or "the file"
-        parts.append(f"{where}: {err['msg']}")
-    return "; ".join(parts)
+    return describe_validation_error(exc, limit=3, top="the file")
 
 
 def _driver_config(model: type[BaseModel], section: dict[str, Any], where: str) -> Any:

@@ -34,6 +34,7 @@ from robot_client.service_client import (
     TrialClose,
     TrialCreate,
 )
+from sis_contract.files import describe_validation_error
 
 FORMAT = "sis-outbox"
 VERSION = 1
@@ -168,7 +169,7 @@ class Outbox:
             return OutboxEntry.model_validate_json(text).model_copy(update={"payload": payload})
         except ValidationError as exc:
             raise OutboxError(
-                f"{self.path}: entry {seq} is unreadable: {exc.errors()[0]['msg']}"
+                f"{self.path}: entry {seq} is unreadable: {describe_validation_error(exc, limit=1)}"
             ) from exc
 
     def __len__(self) -> int:

@@ -116,11 +116,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from pydantic import ValidationError
 
+    from sis_contract.files import describe_validation_error
+
     try:
         return int(args.handler(args) or 0)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        parser.error(f"{'.'.join(map(str, first['loc']))}: {first['msg']}")
+        parser.error(describe_validation_error(exc, limit=1))
     except (ValueError, RuntimeError, OSError) as exc:
         print(f"sis-sim: error: {exc}", file=sys.stderr)
         return 1

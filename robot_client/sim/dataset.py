@@ -7,15 +7,13 @@ garment (kind, size, look, camera) taken through a few states (randomized, then 
 each fling), one image per state. Episodes run in worker processes with a progress bar;
 an episode whose label files all exist is skipped, so an interrupted run resumes where
 it stopped, and each file is written to a temporary name and renamed, so a label file is
-never seen half-written. The robot side never imports the service, so the format's
-pydantic models live here too (the service's own models read the same files).
+never seen half-written. The format's models are the contract's (``sis_contract.dataset``),
+the same the service reads the files with.
 """
 
 from __future__ import annotations
 
-import json
 import multiprocessing
-import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import ClassVar, Literal, Protocol
@@ -30,47 +28,20 @@ from robot_client.sim.camera import Camera, CameraJitter, overhead_camera
 from robot_client.sim.labels import SceneLabels, scene_labels
 from robot_client.sim.mesh import GarmentMesh
 from robot_client.sim.render import rasterize, render_scene
+from sis_contract.dataset import (
+    CrossingItem,
+    DatasetError,
+    DatasetInfo,
+    ImageLabels,
+    SegmentItem,
+    read_labels,
+)
+from sis_contract.files import atomic_write_bytes, describe_validation_error
 
-FORMAT = "sis-seams"
-FORMAT_VERSION = 1
 SIM_META_VERSION = 1
 
 
-# --- the format (DATASET.md) ------------------------------------------------------------
-class DatasetManifest(BaseModel):
-    format: Literal["sis-seams"] = FORMAT
-    version: Literal[1] = FORMAT_VERSION
-    name: str
-    created_by: str
-    images: int = Field(ge=0)
-
-
-class SegmentItem(BaseModel):
-    type: Literal["solid", "dotted", "inward", "neckline"]
-    x1: float
-    y1: float
-    x2: float
-    y2: float
-
-
-class CrossingItem(BaseModel):
-    type: Literal["shoulder", "bottom_hem", "neck_point"]
-    x: float
-    y: float
-    w: float = Field(gt=0)
-    h: float = Field(gt=0)
-
-
-class LabelFile(BaseModel):
-    image: str
-    width: int = Field(gt=0)
-    height: int = Field(gt=0)
-    segments: list[SegmentItem]
-    crossings: list[CrossingItem]
-    mask: str | None
-    meta: dict
-
-
+# --- the simulator's own files and label meta (the format itself: sis_contract.dataset) ---
 class CoverageMeta(BaseModel):
     true_m2: float = Field(description="Area of the garment seen from above, from the mesh")
     cov_max_m2: float = Field(description="The same for the flattened reference")
@@ -224,12 +195,6 @@ def _camera_dict(camera: Camera) -> dict:
 
 
 # --- writing ----------------------------------------------------------------------------
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def _png_bytes(array: np.ndarray) -> bytes:
     from io import BytesIO
 
@@ -238,13 +203,15 @@ def _png_bytes(array: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def label_file(name: str, labels: SceneLabels, imgsz: int, meta: SimMeta) -> LabelFile:
-    return LabelFile(
+def label_file(name: str, labels: SceneLabels, imgsz: int, meta: SimMeta) -> ImageLabels:
+    return ImageLabels(
         image=f"images/{name}.png",
         width=imgsz,
         height=imgsz,
-        segments=[SegmentItem(**s.__dict__) for s in labels.segments],
-        crossings=[CrossingItem(**c.__dict__) for c in labels.crossings if c.w > 0 and c.h > 0],
+        segments=[SegmentItem.from_label(s) for s in labels.segments],
+        crossings=[
+            CrossingItem.model_validate(c.__dict__) for c in labels.crossings if c.w > 0 and c.h > 0
+        ],
         mask=f"masks/{name}.png",
         meta=meta.model_dump(),
     )
@@ -285,8 +252,8 @@ def write_episode(
         goal_mask=f"references/{garment_id}.png",
         camera=_camera_dict(camera),
     )
-    _atomic_write(out / reference.goal_mask, _png_bytes(goal_mask.astype(np.uint8) * 255))
-    _atomic_write(
+    atomic_write_bytes(out / reference.goal_mask, _png_bytes(goal_mask.astype(np.uint8) * 255))
+    atomic_write_bytes(
         out / "references" / f"{garment_id}.json", reference.model_dump_json(indent=1).encode()
     )
     jitter = CameraJitter()
@@ -330,11 +297,13 @@ def write_episode(
             camera=_camera_dict(shot),
             look={"print": shot_look.print_kind, "table": shot_look.table.kind},
         )
-        _atomic_write(out / "images" / f"{name}.png", _png_bytes(render.image))
-        _atomic_write(out / "masks" / f"{name}.png", _png_bytes(labels.mask.astype(np.uint8) * 255))
+        atomic_write_bytes(out / "images" / f"{name}.png", _png_bytes(render.image))
+        atomic_write_bytes(
+            out / "masks" / f"{name}.png", _png_bytes(labels.mask.astype(np.uint8) * 255)
+        )
         # The label file goes last: its presence marks the item complete.
         doc = label_file(name, labels, config.imgsz, meta)
-        _atomic_write(out / "labels" / f"{name}.json", doc.model_dump_json(indent=1).encode())
+        atomic_write_bytes(out / "labels" / f"{name}.json", doc.model_dump_json(indent=1).encode())
         written += 1
     return written
 
@@ -349,7 +318,7 @@ def _plan(config: WriterConfig, source: SceneSource) -> list[tuple[int, int]]:
 def _item_complete(out: Path, name: str) -> bool:
     """An item is complete when its label file reads and its image exists."""
     try:
-        doc = LabelFile.model_validate_json((out / "labels" / f"{name}.json").read_bytes())
+        doc = ImageLabels.model_validate_json((out / "labels" / f"{name}.json").read_bytes())
     except (FileNotFoundError, ValidationError):
         return False
     return (out / doc.image).exists()
@@ -368,7 +337,7 @@ def _check_resume(out: Path, config: WriterConfig) -> None:
         before = WriterConfig.model_validate_json(path.read_bytes())
     except ValidationError as exc:
         raise ValueError(
-            f"{path} is not a sis-sim writer config: {exc.errors()[0]['msg']}"
+            f"{path} is not a sis-sim writer config: {describe_validation_error(exc)}"
         ) from exc
     keep = set(WriterConfig.model_fields) - WriterConfig.RESUMABLE_CHANGES
     changed = {k for k in keep if getattr(before, k) != getattr(config, k)}
@@ -384,13 +353,13 @@ def _worker(job: tuple[Path, int, int, WriterConfig, SceneSource]) -> int:
     return write_episode(out, episode, config, source, count)
 
 
-def write_dataset(out: Path, config: WriterConfig, source: SceneSource) -> DatasetManifest:
+def write_dataset(out: Path, config: WriterConfig, source: SceneSource) -> DatasetInfo:
     """Write (or resume) a dataset of ``config.n_images`` images into ``out``."""
     out = Path(out)
     _check_resume(out, config)
     for sub in ("images", "labels", "masks", "references"):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    _atomic_write(out / "sis-sim.json", config.model_dump_json(indent=1).encode())
+    atomic_write_bytes(out / "sis-sim.json", config.model_dump_json(indent=1).encode())
     plan = _plan(config, source)
     todo = [(e, c) for e, c in plan if not _complete(out, e, c, source, config.renders_per_state)]
     done = config.n_images - sum(c for _, c in todo)
@@ -407,8 +376,8 @@ def write_dataset(out: Path, config: WriterConfig, source: SceneSource) -> Datas
                     bar.update(n)
     # Count what the folder holds: a rerun with a smaller --n keeps the items beyond it.
     n_written = sum(1 for p in (out / "labels").glob("*.json") if _item_complete(out, p.stem))
-    manifest = DatasetManifest(name=config.name, created_by="sis-sim", images=n_written)
-    _atomic_write(out / "dataset.json", manifest.model_dump_json(indent=1).encode())
+    manifest = DatasetInfo(name=config.name, created_by="sis-sim", images=n_written)
+    atomic_write_bytes(out / "dataset.json", manifest.model_dump_json(indent=1).encode())
     return manifest
 
 
@@ -418,19 +387,19 @@ def check_dataset(root: Path) -> list[str]:
     root = Path(root)
     problems: list[str] = []
     try:
-        manifest = DatasetManifest.model_validate_json((root / "dataset.json").read_bytes())
+        manifest = DatasetInfo.model_validate_json((root / "dataset.json").read_bytes())
     except FileNotFoundError:
         return [f"{root / 'dataset.json'}: missing"]
     except ValidationError as exc:
-        return [f"dataset.json: {exc.errors()[0]['loc']}: {exc.errors()[0]['msg']}"]
+        return [f"dataset.json: {describe_validation_error(exc)}"]
     labels = sorted((root / "labels").glob("*.json"))
     if len(labels) != manifest.images:
         problems.append(f"dataset.json says {manifest.images} images, labels/ has {len(labels)}")
     for path in labels:
         try:
-            doc = LabelFile.model_validate(json.loads(path.read_bytes()))
-        except (ValidationError, json.JSONDecodeError) as exc:
-            problems.append(f"{path.name}: {exc}")
+            doc = read_labels(path)
+        except DatasetError as exc:
+            problems.append(f"{path.name}: {exc.detail}")
             continue
         image = root / doc.image
         if not image.exists():
@@ -457,7 +426,5 @@ def check_dataset(root: Path) -> list[str]:
         try:
             SimMeta.model_validate(doc.meta)
         except ValidationError as exc:
-            problems.append(
-                f"{path.name}: meta: {exc.errors()[0]['loc']}: {exc.errors()[0]['msg']}"
-            )
+            problems.append(f"{path.name}: meta: {describe_validation_error(exc)}")
     return problems

@@ -26,21 +26,11 @@ import numpy as np
 
 from robot_client.sim.mesh import GarmentMesh
 from robot_client.sim.render import RenderResult
+from sis_contract.geometry import SegmentLabel, rdp_keep
 
 _NEIGHBOURS = np.array(
     [(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)]
 )
-
-
-@dataclass(frozen=True)
-class SegmentLabel:
-    """A straight visible piece of a seam, in pixels (DATASET.md ``segments``)."""
-
-    type: str
-    x1: float
-    y1: float
-    x2: float
-    y2: float
 
 
 @dataclass(frozen=True)
@@ -101,30 +91,6 @@ def _visible(
     return visible, np.clip(snapped, 0, n - 1)
 
 
-def _simplify(points: np.ndarray, max_deviation: float) -> list[int]:
-    """Douglas–Peucker: indices of the points kept so no point is farther than ``max_deviation``."""
-    keep = [0, len(points) - 1]
-    stack = [(0, len(points) - 1)]
-    while stack:
-        i, j = stack.pop()
-        if j <= i + 1:
-            continue
-        a, b = points[i], points[j]
-        d = b - a
-        length = np.hypot(*d)
-        rel = points[i + 1 : j] - a
-        if length < 1e-9:
-            dist = np.hypot(rel[:, 0], rel[:, 1])
-        else:
-            dist = np.abs(d[0] * rel[:, 1] - d[1] * rel[:, 0]) / length
-        k = int(np.argmax(dist))
-        if dist[k] > max_deviation:
-            m = i + 1 + k
-            keep.append(m)
-            stack += [(i, m), (m, j)]
-    return sorted(set(keep))
-
-
 def _bridge_gaps(visible: np.ndarray, gap: int) -> np.ndarray:
     """``visible`` with hidden runs of at most ``gap`` samples between visible ones filled.
 
@@ -174,7 +140,7 @@ def _segments_of_run(
     points: np.ndarray, mask: np.ndarray, max_deviation: float
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Straight segments of one run of visible samples, each lying on the mask."""
-    keep = _simplify(points, max_deviation)
+    keep = np.flatnonzero(rdp_keep(points, max_deviation)).tolist()
     out = []
     for i, j in itertools.pairwise(keep):
         stack = [(i, j)]

@@ -12,8 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-SEAM_TYPES = ("solid", "dotted", "inward", "neckline")
-CROSSING_TYPES = ("shoulder", "bottom_hem", "neck_point")
+from sis_contract.vocabulary import CROSSING_TYPES, SEAM_TYPES
+
+__all__ = ["CROSSING_TYPES", "SEAM_TYPES", "Crossing", "GarmentMesh", "Seam"]
 
 
 @dataclass

@@ -9,23 +9,21 @@ may be retried once the folder is fixed.
 from __future__ import annotations
 
 import contextlib
-import os
 import shutil
 import uuid
 from pathlib import Path
 
 from service.api.problems import STORAGE_ERRNOS, storage_problem
+from sis_contract.files import atomic_write_bytes
 
 
 def write_atomic(path: Path, data: bytes, what: str = "a file") -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename."""
-    temporary = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    """Write ``data`` to ``path`` through a temporary file and a rename
+    (``sis_contract.files.atomic_write_bytes``); a full or read-only data folder is the
+    storage problem (503), not a traceback."""
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        temporary.write_bytes(data)
-        os.replace(temporary, path)
+        atomic_write_bytes(path, data)
     except OSError as exc:
-        temporary.unlink(missing_ok=True)
         if exc.errno in STORAGE_ERRNOS:
             raise storage_problem(exc, what) from None
         raise

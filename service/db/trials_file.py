@@ -18,6 +18,8 @@ from sqlalchemy.orm import Session
 
 from service.db import store
 from service.dmim.types import canonical_csst
+from sis_contract.files import atomic_write_text, describe_validation_error
+from sis_contract.policies import Outcome, Source
 
 
 class TrialsFileError(ValueError):
@@ -33,16 +35,14 @@ class StepItem(BaseModel):
     right: tuple[float, float] | None = None
     ncov: float | None = Field(None, ge=0, le=1.5)
     iou: float | None = Field(None, ge=0, le=1)
-    outcome: Literal[
-        "ok", "grasp_failure", "motion_failure", "release_failure", "no_candidates"
-    ] = "ok"
+    outcome: Outcome = "ok"
 
 
 class TrialItem(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     id: str = Field(pattern=r"^[A-Za-z0-9_-]{8,36}$")
-    source: Literal["human", "robot"]
+    source: Source
     policy: str = Field(min_length=1, max_length=100)
     cell: str = Field(min_length=1, max_length=100)
     max_steps: int = Field(ge=1, le=20)
@@ -105,16 +105,11 @@ def read_trials_file(path: Path) -> TrialsFile:
     except FileNotFoundError:
         raise TrialsFileError(f"{path}: no such file") from None
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"])
-        raise TrialsFileError(f"{path}: {where}: {first['msg']}") from None
+        raise TrialsFileError(f"{path}: {describe_validation_error(exc, limit=1)}") from None
 
 
 def write_trials_file(path: Path, content: TrialsFile) -> None:
-    path = Path(path)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(content.model_dump(mode="json"), indent=1))
-    tmp.replace(path)
+    atomic_write_text(path, json.dumps(content.model_dump(mode="json"), indent=1))
 
 
 def import_trials(session: Session, content: TrialsFile) -> tuple[int, int]:

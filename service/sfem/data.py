@@ -20,6 +20,7 @@ seam-map is drawn from the ground-truth segments of each image before augmentati
 
 from __future__ import annotations
 
+import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +37,7 @@ from service.sfem.geometry import SegmentLabel, clip_segment, segment_to_box, tr
 from service.sfem.inference import detections_to_segments, warp_image
 from service.sfem.seam_map import draw_seam_map
 from service.sfem.vocabulary import CROSSING_TYPES, NUM_SLE_CLASSES, sle_class_name
+from sis_contract.files import atomic_write_bytes
 
 Task = Literal["sle", "scd1", "scd2"]
 TASKS: tuple[Task, ...] = ("sle", "scd1", "scd2")
@@ -352,7 +354,7 @@ def write_sle_seam_maps(sle_folder: Path, samples: list[Sample], out_dir: Path) 
             segments = [seg for seg, _, _ in sle.analyse(image).segments]
         else:
             segments = [seg for seg, _, _ in detections_to_segments(sle.detect(image))]
-        tmp = path.with_name(f".{path.name}.tmp.png")
-        Image.fromarray(draw_seam_map(image, segments)).save(tmp)
-        tmp.replace(path)
+        png = io.BytesIO()
+        Image.fromarray(draw_seam_map(image, segments)).save(png, format="PNG")
+        atomic_write_bytes(path, png.getvalue())
     return out_dir

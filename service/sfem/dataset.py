@@ -1,4 +1,7 @@
-"""The SFEM dataset format (docs/DATASET.md, version 1): typed models, reading, writing, checks.
+"""The SFEM dataset format (docs/DATASET.md, version 1): reading, writing, checks, YOLO export.
+
+The models of the files are the contract's (``sis_contract.dataset``), shared with the
+simulator's writer.
 
 A dataset is one folder with ``dataset.json``, ``images/NAME.png|jpg``,
 ``labels/NAME.json`` and optional ``masks/NAME.png``. Segments are stored as straight
@@ -9,110 +12,61 @@ used, which is what ``export_yolo`` does for tools that read YOLO text labels.
 
 from __future__ import annotations
 
-import json
 import math
 import os
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Literal
 
 import numpy as np
 from PIL import Image
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field
 from tqdm import tqdm
 
-from service.sfem.geometry import SegmentLabel, segment_to_box
-from service.sfem.vocabulary import CROSSING_TYPES, NUM_SLE_CLASSES, SEAM_TYPES, sle_class_name
+from service.sfem.geometry import segment_to_box
+from service.sfem.vocabulary import NUM_SLE_CLASSES, sle_class_name
+from sis_contract.dataset import (
+    DATASET_FORMAT,
+    DATASET_VERSION,
+    IMAGE_SUFFIXES,
+    CrossingItem,
+    DatasetError,
+    DatasetInfo,
+    ImageLabels,
+    SegmentItem,
+    read_dataset_info,
+    read_labels,
+)
+from sis_contract.files import atomic_write_text
 
-DATASET_FORMAT = "sis-seams"
-DATASET_VERSION = 1
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
-
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
-PositiveSize = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-
-
-class DatasetError(ValueError):
-    """A dataset file that cannot be read; the message names the file and the field."""
-
-    def __init__(self, path: Path, detail: str):
-        super().__init__(f"{path}: {detail}")
-        self.path, self.detail = path, detail
+__all__ = [
+    "DATASET_FORMAT",
+    "DATASET_VERSION",
+    "IMAGE_SUFFIXES",
+    "CrossingItem",
+    "Dataset",
+    "DatasetError",
+    "DatasetInfo",
+    "DatasetItem",
+    "ImageLabels",
+    "SegmentItem",
+    "YoloExport",
+    "atomic_write_text",
+    "export_yolo",
+    "label_files",
+    "load_dataset",
+    "read_dataset_info",
+    "read_labels",
+    "validate_dataset",
+    "write_dataset_info",
+    "write_labels",
+    "yolo_lines",
+]
 
 
 class _Strict(BaseModel):
-    # A misspelt field name is an error, not a silently ignored key.
     model_config = ConfigDict(extra="forbid")
-
-
-class DatasetInfo(BaseModel):
-    """``dataset.json``. Extra keys are kept: producers may record their provenance."""
-
-    model_config = ConfigDict(extra="allow")
-
-    format: Literal["sis-seams"] = DATASET_FORMAT
-    version: Literal[1] = DATASET_VERSION
-    name: str
-    created_by: str
-    images: int = Field(ge=0, description="number of labelled images (labels/*.json)")
-
-
-class SegmentItem(_Strict):
-    """A straight seam line segment f^SL in pixels."""
-
-    type: Literal[SEAM_TYPES]  # type: ignore[valid-type]
-    x1: FiniteFloat
-    y1: FiniteFloat
-    x2: FiniteFloat
-    y2: FiniteFloat
-
-    def to_label(self) -> SegmentLabel:
-        return SegmentLabel(self.type, self.x1, self.y1, self.x2, self.y2)
-
-    @classmethod
-    def from_label(cls, seg: SegmentLabel) -> SegmentItem:
-        return cls(type=seg.type, x1=seg.x1, y1=seg.y1, x2=seg.x2, y2=seg.y2)
-
-
-class CrossingItem(_Strict):
-    """A seam crossing segment: box centre (x, y) and size (w, h) in pixels."""
-
-    type: Literal[CROSSING_TYPES]  # type: ignore[valid-type]
-    x: FiniteFloat
-    y: FiniteFloat
-    w: PositiveSize
-    h: PositiveSize
-
-
-def _relative_path(value: str | None) -> str | None:
-    if value is None:
-        return None
-    path = PurePosixPath(value)
-    if not value or path.is_absolute() or ".." in path.parts or "\\" in value:
-        raise ValueError(f"must be a relative path inside the dataset folder, got {value!r}")
-    return value
-
-
-class ImageLabels(_Strict):
-    """``labels/NAME.json``: the labels of one image."""
-
-    image: str = Field(description="path relative to the dataset folder, images/NAME.png|jpg")
-    width: int = Field(gt=0)
-    height: int = Field(gt=0)
-    segments: list[SegmentItem] = Field(default_factory=list)
-    crossings: list[CrossingItem] = Field(default_factory=list)
-    mask: str | None = Field(None, description="masks/NAME.png or null")
-    meta: dict[str, Any] = Field(default_factory=dict)
-
-    @field_validator("image", "mask")
-    @classmethod
-    def _inside_dataset(cls, value: str | None) -> str | None:
-        return _relative_path(value)
-
-    def segment_labels(self) -> list[SegmentLabel]:
-        return [item.to_label() for item in self.segments]
 
 
 class YoloExport(_Strict):
@@ -163,44 +117,6 @@ class Dataset:
 # Reading
 
 
-def _describe(exc: ValidationError) -> str:
-    parts = []
-    for error in exc.errors():
-        where = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in error["loc"])
-        parts.append(f"{where.lstrip('.') or '(top level)'}: {error['msg']}")
-    return "; ".join(parts)
-
-
-M = TypeVar("M", bound=BaseModel)
-
-
-def _read_model(path: Path, model: type[M]) -> M:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise DatasetError(path, "file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DatasetError(path, f"cannot be read ({exc})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise DatasetError(
-            path, f"not valid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}"
-        ) from None
-    try:
-        return model.model_validate(data)
-    except ValidationError as exc:
-        raise DatasetError(path, _describe(exc)) from None
-
-
-def read_dataset_info(root: str | os.PathLike) -> DatasetInfo:
-    return _read_model(Path(root) / "dataset.json", DatasetInfo)
-
-
-def read_labels(path: str | os.PathLike) -> ImageLabels:
-    return _read_model(Path(path), ImageLabels)
-
-
 def label_files(root: str | os.PathLike) -> list[Path]:
     """The dataset's ``labels/*.json`` files, sorted by name."""
     return sorted((Path(root) / "labels").glob("*.json"))
@@ -234,21 +150,6 @@ def load_dataset(root: str | os.PathLike) -> Dataset:
 
 # ---------------------------------------------------------------------------------------
 # Writing
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write a file so that a reader sees either the old or the whole new content."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _check_name(name: str) -> None:

@@ -6,6 +6,7 @@ Sec. IV-A). The orientation subclass is never stored: a geometric augmentation m
 endpoints (flips, 90° turns, arbitrary affine maps) and the box and class are recomputed
 from the moved endpoints with ``segment_to_box``, which is the paper's "recategorization".
 A curved seam becomes straight segments with Ramer–Douglas–Peucker simplification.
+The segment itself and the simplification are the contract's (``sis_contract.geometry``).
 
 Coordinates are continuous image coordinates: origin at the top-left corner of the
 image, x to the right, y DOWN, pixel (col i, row j) covering [i, i+1) × [j, j+1), so an
@@ -15,40 +16,13 @@ from bottom-left to top-right as the image is displayed (x grows while y shrinks
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from service.sfem.vocabulary import SEAM_TYPES, sle_class, split_sle_class
-
-
-@dataclass(frozen=True)
-class SegmentLabel:
-    """A straight seam line segment f^SL of seam type ``type`` between two endpoints."""
-
-    type: str
-    x1: float
-    y1: float
-    x2: float
-    y2: float
-
-    def __post_init__(self) -> None:
-        if self.type not in SEAM_TYPES:
-            raise ValueError(
-                f"unknown seam type {self.type!r}; expected one of {', '.join(SEAM_TYPES)}"
-            )
-        for name in ("x1", "y1", "x2", "y2"):
-            value = float(getattr(self, name))
-            if not math.isfinite(value):
-                raise ValueError(f"segment coordinate {name} must be finite, got {value}")
-            # frozen: coerce numpy scalars to plain floats so labels compare and serialise alike
-            object.__setattr__(self, name, value)
-
-    @property
-    def length(self) -> float:
-        return math.hypot(self.x2 - self.x1, self.y2 - self.y1)
+from service.sfem.vocabulary import sle_class, split_sle_class
+from sis_contract.geometry import SegmentLabel, simplify_polyline
 
 
 @dataclass(frozen=True)
@@ -285,61 +259,6 @@ def clip_segment(seg: SegmentLabel, width: float, height: float) -> SegmentLabel
 # Curved seams: a polyline becomes straight segments.
 
 
-def simplify_polyline(
-    points: np.ndarray, max_deviation_px: float
-) -> list[tuple[float, float, float, float]]:
-    """Straight segments (x1, y1, x2, y2) following a polyline within a maximum deviation.
-
-    Ramer–Douglas–Peucker: keep the end vertices, and split recursively at the vertex
-    farthest from the chord while that distance exceeds ``max_deviation_px``; every input
-    vertex then lies within ``max_deviation_px`` of the segment that replaces it. The
-    distance is to the chord segment rather than its line, so a closed polyline (first
-    vertex repeated at the end) is handled. Repeated consecutive vertices are dropped;
-    fewer than two distinct vertices give no segment.
-    """
-    pts = np.asarray(points, dtype=float)
-    if pts.ndim != 2 or pts.shape[1] != 2:
-        raise ValueError(f"polyline points must have shape (N, 2), got {pts.shape}")
-    if not np.all(np.isfinite(pts)):
-        raise ValueError("polyline points must be finite")
-    if not max_deviation_px >= 0:
-        raise ValueError(f"max_deviation_px must be non-negative, got {max_deviation_px}")
-    if len(pts) > 1:
-        repeated = np.all(pts[1:] == pts[:-1], axis=1)
-        pts = pts[np.concatenate([[True], ~repeated])]
-    if len(pts) < 2:
-        return []
-
-    keep = np.zeros(len(pts), dtype=bool)
-    keep[0] = keep[-1] = True
-    stack = [(0, len(pts) - 1)]  # explicit stack: long seams would exceed Python's recursion
-    while stack:
-        start, end = stack.pop()
-        if end - start < 2:
-            continue
-        inner = pts[start + 1 : end]
-        distances = _distance_to_segment(inner, pts[start], pts[end])
-        farthest = int(np.argmax(distances))
-        if distances[farthest] > max_deviation_px:
-            split = start + 1 + farthest
-            keep[split] = True
-            stack.append((start, split))
-            stack.append((split, end))
-    kept = pts[keep]
-    return [
-        (float(a[0]), float(a[1]), float(b[0]), float(b[1])) for a, b in itertools.pairwise(kept)
-    ]
-
-
 def polyline_segments(type: str, points: np.ndarray, max_deviation_px: float) -> list[SegmentLabel]:
     """A curved seam of type ``type`` as straight ``SegmentLabel``s (``simplify_polyline``)."""
     return [SegmentLabel(type, *ends) for ends in simplify_polyline(points, max_deviation_px)]
-
-
-def _distance_to_segment(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ab = b - a
-    length_sq = float(ab @ ab)
-    if length_sq == 0.0:
-        return np.linalg.norm(points - a, axis=1)
-    t = np.clip((points - a) @ ab / length_sq, 0.0, 1.0)
-    return np.linalg.norm(points - (a + t[:, None] * ab), axis=1)

@@ -23,6 +23,8 @@ import torch.nn.functional as F
 from pydantic import BaseModel, Field, model_validator
 from torch import nn
 
+from sis_contract.files import atomic_write_text
+
 # Version of the dicts saved in checkpoint.pt / last.pt / best.pt (torch files, no JSON).
 CHECKPOINT_VERSION = 1
 
@@ -84,9 +86,7 @@ class ModelCard(BaseModel):
 
     def save(self, folder: Path) -> Path:
         path = Path(folder) / "card.json"
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(self.model_dump_json(indent=2))
-        tmp.replace(path)
+        atomic_write_text(path, self.model_dump_json(indent=2))
         return path
 
     @classmethod

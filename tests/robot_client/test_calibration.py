@@ -143,7 +143,7 @@ def test_markers_errors_name_the_problem(tmp_path):
         load_markers(bad_row)
     bad_json = tmp_path / "m.json"
     bad_json.write_text('{"points": [{"pixel": [1, 2]}]}')
-    with pytest.raises(CalibrationError, match=r"points\.0\.table"):
+    with pytest.raises(CalibrationError, match=r"points\[0\]\.table"):
         load_markers(bad_json)
 
 

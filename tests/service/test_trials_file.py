@@ -73,7 +73,7 @@ def test_export_then_import_gives_the_same_matrix(client, backend, tmp_path):
 def test_bad_files_are_refused_with_their_place(tmp_path):
     path = tmp_path / "t.json"
     path.write_text(json.dumps({"format": "sis-trials", "version": 1, "trials": [{"id": "x"}]}))
-    with pytest.raises(TrialsFileError, match=r"trials\.0"):
+    with pytest.raises(TrialsFileError, match=r"trials\[0\]\.id"):
         read_trials_file(path)
     path.write_text("{")
     with pytest.raises(TrialsFileError):

@@ -12,15 +12,14 @@ from pathlib import Path
 import pytest
 
 from robot_client.sim.dataset import (
-    DatasetManifest,
     GarmentReference,
-    LabelFile,
     SimMeta,
     WriterConfig,
     check_dataset,
     write_dataset,
 )
 from robot_client.sim.world import coverage_area
+from sis_contract.dataset import DatasetInfo, ImageLabels
 from tests.sim.test_render import coarse_garment, fold_over_y
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -53,13 +52,13 @@ def test_writes_the_dataset_format(tmp_path):
     manifest = write_dataset(tmp_path, config(), FoldSource())
     assert manifest.images == 4
     assert (
-        DatasetManifest.model_validate_json((tmp_path / "dataset.json").read_bytes()).format
+        DatasetInfo.model_validate_json((tmp_path / "dataset.json").read_bytes()).format
         == "sis-seams"
     )
     labels = sorted((tmp_path / "labels").glob("*.json"))
     assert [p.stem for p in labels] == ["g00000-0", "g00000-1", "g00000-2", "g00001-0"]
     assert check_dataset(tmp_path) == []
-    doc = LabelFile.model_validate(json.loads(labels[1].read_text()))
+    doc = ImageLabels.model_validate(json.loads(labels[1].read_text()))
     meta = SimMeta.model_validate(doc.meta)
     assert meta.state == "fold_a" and meta.category == "tshirt"
     assert 0.3 < meta.coverage.ncov < 0.95  # folded: less than the flat reference
@@ -145,7 +144,7 @@ def test_a_damaged_label_file_is_redone_on_resume(tmp_path):
     label = tmp_path / "labels" / "g00000-1.json"
     label.write_text(label.read_text()[:40])
     write_dataset(tmp_path, config(n=2), FoldSource())
-    assert LabelFile.model_validate_json(label.read_bytes()).image == "images/g00000-1.png"
+    assert ImageLabels.model_validate_json(label.read_bytes()).image == "images/g00000-1.png"
     assert check_dataset(tmp_path) == []
 
 
