@@ -39,6 +39,8 @@ import numpy as np
 from scipy import stats
 from scipy.spatial import ConvexHull
 
+from robot_client.params import FlingParams, PrimitiveParams
+from robot_client.sim.engine import PbdParams
 from robot_client.sim.garments import GarmentSpec
 from robot_client.sim.world import SimWorld, SimWorldConfig, cuff_corners
 
@@ -86,9 +88,12 @@ def _fling(world: SimWorld, choice: str, rng: np.random.Generator) -> str:
     return world.grasp_and_fling(a, b).outcome
 
 
-def _start_state(world: SimWorld, seed: int) -> np.ndarray:
+def _start_state(world: SimWorld, seed: int, max_repeats: int | None = None) -> np.ndarray:
     world.reset_flat()
-    world.randomize(rng=np.random.default_rng(seed))
+    params = world.config.primitives.randomize
+    if max_repeats is not None:
+        params = params.model_copy(update={"max_repeats": max_repeats})
+    world.randomize(params, rng=np.random.default_rng(seed))
     return world.positions
 
 
@@ -98,30 +103,87 @@ def _restore(world: SimWorld, positions: np.ndarray) -> None:
     world.engine.set_state(positions)
 
 
-# The simulated cell as it was before its start states had variety (commit 0e44a20):
-# Randomize from one height and point, no turn, clean releases and exact grasps.
+# The simulated cell as it was at commit 0e44a20, before its start states had variety and
+# before the fling was calibrated: Randomize from one height and point, no turn, clean
+# releases and exact grasps; the stretch at 0.55 m, 0.25 m behind the table centre, the
+# stroke's top at 0.70 m and a lay-down 0.45 m back.
+BEFORE_FLING = {"lift_height_m": 0.55, "fling_height_m": 0.70, "lay_down_backward_m": 0.45}
 BEFORE = SimWorldConfig(
     randomize_height_spread_m=0.0,
     randomize_release_spread_m=0.0,
     randomize_twist=False,
     release_noise_m_s=0.0,
     grasp_noise_m=0.0,
+    fling_start_back_m=0.25,
+    primitives=PrimitiveParams(fling=FlingParams(**BEFORE_FLING)),
 )
 
 
-def run(
-    kind: str, seeds: list[int], step3: tuple[str, ...], edge: float, log, physics: str = "current"
-) -> dict:
-    config = BEFORE if physics == "before" else None
+SETTINGS = {"engine": PbdParams, "fling": FlingParams, "world": SimWorldConfig}
+
+
+def parse_settings(items: list[str]) -> dict[str, dict]:
+    """``GROUP.NAME=VALUE`` strings into ``{GROUP: {NAME: VALUE}}``, checked against the models.
+
+    ``engine`` is ``PbdParams``, ``fling`` the cell's ``FlingParams``, ``world``
+    ``SimWorldConfig``; a value is read as JSON (a number, ``true``, a list).
+    """
+    out: dict[str, dict] = {group: {} for group in SETTINGS}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        group, dot, name = key.partition(".")
+        if not sep or not dot or group not in SETTINGS:
+            raise ValueError(
+                f"a setting is GROUP.NAME=VALUE with GROUP one of {', '.join(SETTINGS)}, got {item!r}"
+            )
+        if name not in SETTINGS[group].model_fields:
+            raise ValueError(f"{SETTINGS[group].__name__} has no field {name!r}")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError as err:
+            raise ValueError(f"the value of {key} is not JSON: {raw!r}") from err
+        out[group][name] = value
+    for group, values in out.items():
+        SETTINGS[group](**values)  # a value out of range is an error here, not mid-run
+    return out
+
+
+def make_world(kind: str, edge: float, physics: str = "current", settings=None) -> SimWorld:
+    """The world of the bench: the cell's defaults, ``BEFORE`` for ``physics="before"``,
+    with ``settings`` (``parse_settings``) applied over them."""
+    settings = settings or {}
+    config = BEFORE if physics == "before" else SimWorldConfig()
+    config = config.model_copy(update=settings.get("world", {}))
+    fling = config.primitives.fling.model_copy(update=settings.get("fling", {}))
+    config = config.model_copy(
+        update={"primitives": config.primitives.model_copy(update={"fling": fling})}
+    )
+    config = SimWorldConfig(**config.model_dump())  # validated as a whole
+    engine = PbdParams(**settings.get("engine", {}))
     spec = GarmentSpec.for_kind(kind, edge_length_m=edge)
-    world = SimWorld.from_spec(spec, seed=0, config=config)
-    result = {name: {"step1": [], "step3": []} for name in CHOICES}
+    return SimWorld.from_spec(spec, seed=0, engine_params=engine, config=config)
+
+
+def run(
+    kind: str,
+    seeds: list[int],
+    step3: tuple[str, ...],
+    edge: float,
+    log,
+    physics: str = "current",
+    settings: dict | None = None,
+    choices: tuple[str, ...] = CHOICES,
+    max_repeats: int | None = None,
+) -> dict:
+    world = make_world(kind, edge, physics, settings)
+    result = {name: {"step1": [], "step3": []} for name in choices}
     for seed in seeds:
         start = time.perf_counter()
-        state = _start_state(world, seed)
+        state = _start_state(world, seed, max_repeats)
         start_ncov = world.ncov()
         line = [f"seed {seed}: start {start_ncov:.2f}"]
-        for k, name in enumerate(CHOICES):
+        for name in choices:
+            k = CHOICES.index(name)  # the same draws for a choice whatever else runs
             _restore(world, state)
             rng = np.random.default_rng([seed, k])
             world.rng = np.random.default_rng([seed, k, 1])  # the grasps' and releases' noise
@@ -157,7 +219,7 @@ def table(data: dict) -> str:
         "| grasp pair | after step 1 (95 % CI) | p (step 1) | after step 3 (95 % CI) | p (step 3) |",
         "| --- | --- | --- | --- | --- |",
     ]
-    ref = data["choices"]["shoulders"]
+    ref = data["choices"].get("shoulders", {"step1": [], "step3": []})
     for name, values in data["choices"].items():
         cells = [name]
         for step in ("step1", "step3"):
@@ -191,14 +253,54 @@ def main(argv: list[str] | None = None) -> None:
         "--physics",
         choices=("current", "before"),
         default="current",
-        help="'before': the cell without start-state variety or grasp and release noise",
+        help="'before': the cell of commit 0e44a20 (no start-state variety, no grasp and "
+        "release noise, the fling before its calibration)",
+    )
+    parser.add_argument(
+        "--choices",
+        default="all",
+        help="the grasp choices to run (comma-separated, or 'all')",
+    )
+    parser.add_argument(
+        "--max-repeats",
+        type=int,
+        default=None,
+        help="Randomize drops at most (default: the cell's 10; a coarse mesh seldom "
+        "crumples below ncov 0.4)",
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="GROUP.NAME=VALUE",
+        help="override one parameter: engine.* (PbdParams), fling.* (FlingParams), "
+        "world.* (SimWorldConfig); repeatable",
     )
     args = parser.parse_args(argv)
+    choices = CHOICES if args.choices == "all" else tuple(s for s in args.choices.split(",") if s)
     step3 = CHOICES if args.step3 == "all" else tuple(s for s in args.step3.split(",") if s)
-    unknown = set(step3) - set(CHOICES)
-    if unknown:
-        parser.error(f"unknown choices in --step3: {', '.join(sorted(unknown))}")
-    data = run(args.garment, args.seeds, step3, args.edge_length, sys.stderr, args.physics)
+    for flag, names in (("--choices", choices), ("--step3", step3)):
+        unknown = set(names) - set(CHOICES)
+        if unknown:
+            parser.error(f"unknown choices in {flag}: {', '.join(sorted(unknown))}")
+    if args.max_repeats is not None and args.max_repeats < 1:
+        parser.error("--max-repeats must be at least 1")
+    try:
+        settings = parse_settings(args.set)
+    except ValueError as err:
+        parser.error(str(err))
+    data = run(
+        args.garment,
+        args.seeds,
+        tuple(s for s in step3 if s in choices),
+        args.edge_length,
+        sys.stderr,
+        args.physics,
+        settings,
+        choices,
+        args.max_repeats,
+    )
+    data["settings"] = settings
     if args.json:
         print(json.dumps(data))
         print(table(data), file=sys.stderr)
