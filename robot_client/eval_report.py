@@ -150,10 +150,20 @@ def evaluation_summary(
                 for step, p in enumerate(ps, start=1):
                     if p is None or p >= ALPHA:
                         not_beaten.append({"against": name, "metric": m, "step": step, "p": p})
+    first_cssts: dict[str, dict[str, int]] = {}
+    for name, trials in by_config.items():
+        counts: dict[str, int] = {}
+        for trial in trials:
+            first = next((s for s in trial["steps"] if s["index"] == 1), None)
+            if first is not None and first.get("csst"):
+                key = "–".join(first["csst"])
+                counts[key] = counts.get(key, 0) + 1
+        first_cssts[name] = dict(sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])))
     return {
         "reference": reference,
         "max_steps": max_steps,
         "alpha": ALPHA,
+        "first_cssts": first_cssts,
         "configs": configs,
         "welch": welch,
         "not_beaten": not_beaten,
@@ -239,9 +249,40 @@ def render_evaluation(
             "A p-value is missing (—) where a side has fewer than two counted trials at that "
             "step; with few trials a real difference is often not significant.",
         ]
+        if summary["not_beaten"]:
+            lines += ["", "Likely reasons to check, from this evaluation's own numbers:", ""]
+            least = min(
+                (r["n"] for row in summary["configs"].values() for r in row["ncov"]), default=0
+            )
+            if least < 10:
+                lines.append(
+                    f"- few counted trials (the smallest n at a step is {least}): the intervals "
+                    "above are wide, and a difference of a few hundredths is not significant;"
+                )
+            if ref.endswith("+gt-seams"):
+                lines.append(
+                    f"- {ref} decides on ground-truth seams, a baseline whose trials never teach "
+                    "U: it selects by the matrix as it was (U_init, or none), not by what it "
+                    "learns;"
+                )
+            lines.append(
+                "- on the simulated cell, the fling's outcome depends on the simulator's "
+                "calibration (docs/sim.md): a grasp rule that wins on the real cell need not "
+                "win there."
+            )
     for name, title in (("ncov.png", "ncov"), ("iou.png", "IoU")):
         if name in plots:
             lines += ["", f"![mean {title} per step, 95 % interval shaded]({name})"]
+    if any(summary.get("first_cssts", {}).values()):
+        lines += ["", "## Step-1 CSSTs chosen (every trial, counted or not)", ""]
+        lines.append(
+            "How widely each configuration explores: greedy `sis` keeps to the best-scored "
+            "CSST, `sis-ucb` tries the little-tried ones first."
+        )
+        lines += ["", "| configuration | CSST (trials) |", "|---|---|"]
+        for name, counts in summary["first_cssts"].items():
+            text = ", ".join(f"{k} ({n})" for k, n in counts.items()) or "—"
+            lines.append(f"| {name} | {text} |")
     lines += ["", "## Decision matrix before and after", ""]
     lines.append(
         "u_kl (eq. 5, first-step attribution) and M_kl; `U`: what `sis` selects from "

@@ -99,8 +99,10 @@ def test_an_interrupted_evaluation_continues_with_the_same_seeds(service, cell, 
             assert summary["welch"]["mask-farthest"]["ncov"][row["step"] - 1] == pytest.approx(
                 row["p_ncov"]
             )
+    assert summary["first_cssts"]["sis"] == {"shoulder–shoulder": 4}
     report = (out / "report.md").read_text()
     assert "sis-robot eval --cell" in report and "--trials 4" in report
+    assert "| sis | shoulder–shoulder (4) |" in report
     assert "## Mean IoU per step" in report and "## Right-tailed Welch" in report
     for name in ("ncov.png", "iou.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
