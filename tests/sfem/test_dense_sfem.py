@@ -237,6 +237,16 @@ def test_gate_keeps_what_lies_on_the_garment_and_drops_the_rest():
     assert gate_by_garment([], np.zeros((0, 6)), gate, 4)[1].shape == (0, 6)
 
 
+def test_gate_keeps_the_garment_and_drops_small_regions_apart_from_it():
+    logits = np.full((1, 32, 32), -6.0)
+    logits[0, 4:20, 4:20] = 6.0  # the garment: 256 cells
+    logits[0, 26:29, 26:29] = 6.0  # a box at the table's edge: 9 cells, under a fifth
+    logits[0, 4:12, 22:30] = 6.0  # a sleeve cut off by a fold: 64 cells, kept
+    gate = garment_gate_map(logits, 0.5)
+    assert gate[10, 10] and gate[8, 27]
+    assert not gate[27, 27]
+
+
 def test_training_the_garment_head_needs_masks(tmp_path):
     bare = write_tiny_dataset(tmp_path / "bare", count=4, size=(64, 64))
     with pytest.raises(ValueError, match="garment head needs the garment masks.*--no-garment"):
