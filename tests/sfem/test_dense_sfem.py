@@ -214,7 +214,7 @@ def test_garment_target_is_the_moved_mask_on_the_output_grid(data):
     sample = read_samples(data)[0]
     mask = cv2.imread(str(sample.mask_path), cv2.IMREAD_GRAYSCALE) > 127
     target = garment_target(sample, IDENTITY, 64, 4)
-    assert target.shape == (1, 16, 16) and 0 <= target.min() and target.max() <= 1
+    assert target.shape == (1, 16, 16) and target.min() >= 0 and target.max() <= 1
     assert np.isclose(target.sum() * 16, mask.sum(), rtol=0.05)  # area kept (16 px a cell)
     shifted = garment_target(sample, np.array([[1, 0, 8], [0, 1, 0], [0, 0, 1]], float), 64, 4)
     assert np.allclose(shifted[0, :, 3:], target[0, :, 1:-2], atol=1e-3)  # 8 px = 2 cells
@@ -249,7 +249,7 @@ def test_gate_keeps_the_garment_and_drops_small_regions_apart_from_it():
 
 def test_training_the_garment_head_needs_masks(tmp_path):
     bare = write_tiny_dataset(tmp_path / "bare", count=4, size=(64, 64))
-    with pytest.raises(ValueError, match="garment head needs the garment masks.*--no-garment"):
+    with pytest.raises(ValueError, match=r"garment head needs the garment masks.*--no-garment"):
         train_dense(tiny(bare, tmp_path / "out"))
     card = quiet_train(tiny(bare, tmp_path / "out2", epochs=1, garment=False))
     assert card.config.garment is False
