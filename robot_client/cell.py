@@ -37,10 +37,11 @@ from robot_client.motion import (
 )
 from robot_client.params import PrimitiveParams
 from robot_client.safety import SafetyLimits, UnsafePlan, check_force, check_plan, check_start
+from sis_contract.policies import CellOutcome
 
 log = logging.getLogger(__name__)
 
-Outcome = Literal["ok", "grasp_failure", "motion_failure", "release_failure"]
+Outcome = CellOutcome
 
 
 @dataclass(frozen=True)

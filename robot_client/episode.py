@@ -42,15 +42,13 @@ from robot_client.service_client import (
     TrialCreate,
     encode_png,
 )
+from sis_contract.policies import GT_SEAMS_SUFFIX, MASK_POLICIES, SEEDED_POLICIES
 
 log = logging.getLogger(__name__)
 
-GT_SEAMS_SUFFIX = "+gt-seams"
-# The service's policies that choose on the garment mask, not on seams: the loop always
-# sends them the image (ground-truth seams mean nothing to them, so no +gt-seams).
-MASK_POLICIES = ("mask-random", "mask-farthest")
-# Policies whose choice is random: the loop sends each grasp a seed of its own stream.
-SEEDED_POLICIES = ("random", "mask-random")
+# The mask policies choose on the garment mask, not on seams: the loop always sends them
+# the image (ground-truth seams mean nothing to them, so no +gt-seams). The seeded
+# policies' choice is random: the loop sends each grasp a seed of its own stream.
 
 T = TypeVar("T")
 
@@ -283,8 +281,7 @@ class EpisodeRunner:
             ncov = coverage.ncov
             extra = {"score": decision.score, "matrix_version": decision.matrix_version}
             # which segmentation reference the service used ("background": the cell's table)
-            if coverage.model_extra and "reference" in coverage.model_extra:
-                extra["coverage_reference"] = coverage.model_extra["reference"]
+            extra["coverage_reference"] = coverage.reference
             if outcome.detail:
                 extra["detail"] = outcome.detail
             if outcome.left_table is not None and outcome.right_table is not None:

@@ -132,6 +132,8 @@ class Outbox:
             "INSERT INTO entries (entry, payload, created_at) VALUES (?, ?, ?)",
             (entry.model_dump_json(), entry.payload, datetime.now(UTC).isoformat()),
         )
+        if cursor.lastrowid is None:  # sqlite3 sets it after every INSERT
+            raise OutboxError(f"{self.path}: the entry was not stored")
         return int(cursor.lastrowid)
 
     def create_trial(self, body: TrialCreate) -> str:
@@ -211,6 +213,8 @@ def _deliver(client: ServiceClient, entry: OutboxEntry) -> None:
     elif entry.kind == "post_step":
         client.post_step(entry.trial_id, StepRecord.model_validate(entry.body))
     elif entry.kind == "step_image":
+        if entry.payload is None:
+            raise OutboxError(f"the step image of trial {entry.trial_id} has no image bytes")
         client.upload_step_image(entry.trial_id, int(entry.body["index"]), entry.payload)
     else:
         client.close_trial(entry.trial_id, TrialClose.model_validate(entry.body))

@@ -28,16 +28,15 @@ from __future__ import annotations
 import io
 import random
 import time
-import uuid
 from collections.abc import Callable
 from datetime import UTC, datetime
 from email.utils import parsedate_to_datetime
-from typing import Any, Literal, TypeVar
+from typing import Any, TypeVar
 from urllib.parse import quote
 
 import httpx
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ValidationError
 from tenacity import (
     RetryCallState,
     Retrying,
@@ -46,10 +45,38 @@ from tenacity import (
     wait_random_exponential,
 )
 
-# A step's outcome: the cell's primitive's (``robot_client.cell``), or ``no_candidates`` when
-# the service found no candidate pair to grasp (the ``no-candidate-pair`` problem).
-Outcome = Literal["ok", "grasp_failure", "motion_failure", "release_failure", "no_candidates"]
+from sis_contract.api import CoverageOut, GraspResponse, Point, StepCreate, TrialClose
+from sis_contract.api import RobotTrialCreate as TrialCreate
+from sis_contract.api import TrialCreated as Created
+from sis_contract.files import describe_validation_error
+from sis_contract.policies import Outcome
 
+# The bodies are the contract's (sis_contract.api); the robot side's names for them.
+PixelPoint = Point
+GraspDecision = GraspResponse
+Coverage = CoverageOut
+StepRecord = StepCreate
+
+__all__ = [
+    "Coverage",
+    "Created",
+    "GraspDecision",
+    "NoDetector",
+    "Outcome",
+    "PixelPoint",
+    "ServiceClient",
+    "ServiceError",
+    "ServiceRejected",
+    "ServiceUnreachable",
+    "StepRecord",
+    "TrialClose",
+    "TrialCreate",
+    "classify",
+    "decode_png_mask",
+    "encode_png",
+    "problem_type",
+    "retry_after_s",
+]
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -145,69 +172,6 @@ def classify(method: str, path: str, response: httpx.Response) -> ServiceError:
     return ServiceRejected(message, status, problem, wait)
 
 
-class PixelPoint(BaseModel):
-    x: float
-    y: float
-
-
-class GraspDecision(BaseModel):
-    """The 200 answer of ``POST /v1/grasp``; ``left`` is the point with the smaller x."""
-
-    model_config = ConfigDict(extra="allow")
-
-    left: PixelPoint
-    right: PixelPoint
-    csst: tuple[str, str] | None = None  # none from the mask baselines (no seams)
-    score: float | None = None
-    matrix_version: int | None = None
-    candidates: dict = Field(default_factory=dict)
-    timing_ms: dict = Field(default_factory=dict)
-
-
-class Coverage(BaseModel):
-    """The 200 answer of ``POST /v1/coverage``."""
-
-    model_config = ConfigDict(extra="allow")
-
-    coverage_px: float
-    ncov: float | None = None
-    iou: float | None = None
-
-
-class Created(BaseModel):
-    """The 201 answer of a create: ``{"id"}``."""
-
-    id: str
-
-
-class TrialCreate(BaseModel):
-    """Body of ``POST /v1/trials``; ``id`` is chosen here so that a replay is a no-op."""
-
-    id: str = Field(default_factory=lambda: uuid.uuid4().hex)
-    source: Literal["human", "robot"] = "robot"
-    policy: str
-    cell: str = "default"
-    garment_id: str | None = None
-    max_steps: int = 5
-
-
-class StepRecord(BaseModel):
-    """Body of ``POST /v1/trials/{id}/steps`` (points as in the grasp answer)."""
-
-    index: int = Field(ge=1)
-    csst: tuple[str, str] | None = None
-    left: PixelPoint | None = None
-    right: PixelPoint | None = None
-    ncov: float | None = None
-    iou: float | None = None
-    outcome: Outcome = "ok"
-    extra: dict | None = None
-
-
-class TrialClose(BaseModel):
-    flattened_early: bool
-
-
 def encode_png(image: np.ndarray | bytes) -> bytes:
     """An RGB (H, W, 3) uint8 image as PNG bytes; bytes are passed through as they are."""
     if isinstance(image, bytes | bytearray):
@@ -281,7 +245,7 @@ class ServiceClient:
             return min(error.retry_after, self.max_retry_after_s) + random.uniform(
                 0.0, self.backoff_s
             )
-        state = RetryCallState(None, None, (), {})
+        state = RetryCallState(Retrying(), None, (), {})
         state.attempt_number = attempt
         return self._backoff(state)
 
@@ -431,10 +395,9 @@ def _answer(model: type[M], response: httpx.Response) -> M:
     try:
         return model.model_validate_json(response.content)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        loc = ".".join(str(p) for p in err["loc"]) or "body"
+        detail = describe_validation_error(exc, limit=1, top="body")
         raise ServiceError(
-            f"the answer to {where} is not what the API promises ({loc}: {err['msg']}); "
+            f"the answer to {where} is not what the API promises ({detail}); "
             "is the URL that of a SIS service of API v1?",
             response.status_code,
         ) from exc

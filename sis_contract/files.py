@@ -45,16 +45,21 @@ def describe_validation_error(
     return "; ".join(f"{error_location(e['loc'], top)}: {e['msg']}" for e in errors)
 
 
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write ``data`` so that a reader sees either the old or the whole new content."""
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, durable: bool = True) -> None:
+    """Write ``data`` so that a reader sees either the old or the whole new content.
+
+    ``durable``: the data reaches the disk before the rename (fsync), so a power cut
+    leaves the old or the new file, not an empty one; a cache that can be rebuilt may
+    skip it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
+            if durable:
+                handle.flush()
+                os.fsync(handle.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -18,7 +18,7 @@ import logging
 import sys
 from pathlib import Path
 
-POLICIES = ("sis", "sis-no-seams", "sis-init", "sis-ucb", "random", "mask-random", "mask-farthest")
+from sis_contract.policies import SERVED_POLICIES as POLICIES
 
 
 def register(subparsers) -> None:

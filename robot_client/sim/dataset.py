@@ -16,7 +16,7 @@ from __future__ import annotations
 import multiprocessing
 from collections.abc import Iterator
 from pathlib import Path
-from typing import ClassVar, Literal, Protocol
+from typing import ClassVar, Literal, Protocol, cast
 
 import numpy as np
 from PIL import Image
@@ -38,7 +38,7 @@ from sis_contract.dataset import (
 )
 from sis_contract.files import atomic_write_bytes, describe_validation_error
 
-SIM_META_VERSION = 1
+SIM_META_VERSION: Literal[1] = 1
 
 
 # --- the simulator's own files and label meta (the format itself: sis_contract.dataset) ---
@@ -136,10 +136,11 @@ class WorldSource:
         self.shoulder_share = shoulder_share
 
     def garment(self, kind: str, rng: np.random.Generator, edge_length_m: float) -> GarmentMesh:
-        from robot_client.sim.garments import GarmentSpec, build_garment
+        from robot_client.sim.garments import GarmentKind, GarmentSpec, build_garment
 
+        # for_kind refuses a kind it does not know, with the known ones in its message
         spec = GarmentSpec.for_kind(
-            kind, size=float(rng.uniform(0.85, 1.15)), edge_length_m=edge_length_m
+            cast(GarmentKind, kind), size=float(rng.uniform(0.85, 1.15)), edge_length_m=edge_length_m
         )
         return build_garment(spec)
 

@@ -82,7 +82,7 @@ def framing_camera(positions: np.ndarray, margin: float = 1.3) -> Camera:
     )
 
 
-def _font(size: int) -> ImageFont.ImageFont:
+def _font(size: int) -> ImageFont.ImageFont | ImageFont.FreeTypeFont:
     try:
         return ImageFont.load_default(size=size)
     except TypeError:  # a Pillow without sized default fonts

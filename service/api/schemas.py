@@ -1,75 +1,79 @@
-"""Request and response bodies of the HTTP contract (docs: API.md; the OpenAPI page is generated from these)."""
+"""Request and response bodies of the HTTP contract (docs: API.md; the OpenAPI page is generated from these).
+
+The bodies the robot sends and reads are the contract's (``sis_contract.api``); this module
+adds the answers only the dashboard and the operators read.
+"""
 
 from __future__ import annotations
 
-import json
-import math
 from datetime import UTC, datetime
-from typing import Annotated, Literal
+from typing import Annotated
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, Field
 
-from service.dmim.types import canonical_csst
-
-SegmentType = Literal["solid", "dotted", "inward", "neckline"]
-Orientation = Literal["down_diagonal", "up_diagonal", "horizontal", "vertical"]
-CrossingType = Literal["shoulder", "bottom_hem", "neck_point"]
-DmType = Literal["shoulder", "bottom_hem", "neck_point", "solid", "dotted", "neckline", "inward"]
-# no_candidates: the perception found no candidate pair (/v1/grasp's no-candidate-pair), so
-# nothing was grasped; like the failures, a trial with such a step is kept and not counted.
-Outcome = Literal["ok", "grasp_failure", "motion_failure", "release_failure", "no_candidates"]
-Source = Literal["human", "robot"]
-# service.dmim.policies.SERVED_POLICIES; the mask baselines need the image (multipart)
-Policy = Literal[
-    "sis", "sis-init", "sis-no-seams", "sis-ucb", "random", "mask-random", "mask-farthest"
-]
-Attribution = Literal["first_step", "every_step"]
-
-NCOV_MAX = (
-    1.5  # ncov above 1 happens (a garment nearer the camera, a looser goal); far above is an error
+from sis_contract.api import (
+    EXTRA_MAX_BYTES,
+    EXTRA_MAX_DEPTH,
+    MAX_CANDIDATES,
+    NCOV_MAX,
+    SEED_MAX,
+    Candidates,
+    CrossingIn,
+    GraspRequest,
+    GraspResponse,
+    Point,
+    SegmentIn,
+    StepCreate,
+    Strict,
+    Text,
+    TrialClose,
+    TrialClosed,
+    TrialCreate,
+    TrialCreated,
+    check_extra,
 )
-# One request's DMIM work is bounded: the most-distant-pair search is quadratic in the
-# candidates of a type; 256 of each list keeps a selection within a few tens of ms.
-MAX_CANDIDATES = 256
-EXTRA_MAX_BYTES = 4096  # a step's free-form details, as stored JSON
-EXTRA_MAX_DEPTH = 8
-SEED_MAX = 2**64 - 1
+from sis_contract.policies import Attribution, Outcome, Policy, Source
+from sis_contract.vocabulary import CrossingType, DmType, Orientation, SegmentType
 
-
-def _no_nul(value: str) -> str:
-    if "\x00" in value:
-        raise ValueError("must not contain a NUL character")
-    return value
-
-
-Text = Annotated[str, AfterValidator(_no_nul)]
-
-
-def _depth(value, limit: int, level: int = 1) -> int:
-    if level > limit:
-        return level
-    if isinstance(value, dict):
-        return max((_depth(v, limit, level + 1) for v in value.values()), default=level)
-    if isinstance(value, list):
-        return max((_depth(v, limit, level + 1) for v in value), default=level)
-    return level - 1
-
-
-def check_extra(value: dict | None) -> dict | None:
-    if value is None:
-        return None
-    if _depth(value, EXTRA_MAX_DEPTH) > EXTRA_MAX_DEPTH:
-        raise ValueError(f"nests deeper than {EXTRA_MAX_DEPTH} levels")
-    size = len(json.dumps(value, sort_keys=True).encode())
-    if size > EXTRA_MAX_BYTES:
-        raise ValueError(f"is {size} bytes as JSON; the limit is {EXTRA_MAX_BYTES}")
-    return value
-
-
-def _finite(value: float | None, name: str) -> float | None:
-    if value is not None and not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number")
-    return value
+__all__ = [
+    "EXTRA_MAX_BYTES",
+    "EXTRA_MAX_DEPTH",
+    "MAX_CANDIDATES",
+    "NCOV_MAX",
+    "SEED_MAX",
+    "Attribution",
+    "Candidates",
+    "CompareStep",
+    "CrossingIn",
+    "CrossingType",
+    "DecisionMatrixOut",
+    "DmType",
+    "GraspRequest",
+    "GraspResponse",
+    "HistoryOut",
+    "HistoryVersionOut",
+    "MatrixEntryOut",
+    "Orientation",
+    "Outcome",
+    "Point",
+    "Policy",
+    "SegmentIn",
+    "SegmentType",
+    "Source",
+    "StepCreate",
+    "StepOut",
+    "StepStats",
+    "Strict",
+    "Text",
+    "TrialClose",
+    "TrialClosed",
+    "TrialCreate",
+    "TrialCreated",
+    "TrialOut",
+    "UtcDatetime",
+    "as_utc",
+    "check_extra",
+]
 
 
 def as_utc(value: datetime | None) -> datetime | None:
@@ -80,132 +84,6 @@ def as_utc(value: datetime | None) -> datetime | None:
 
 
 UtcDatetime = Annotated[datetime, AfterValidator(as_utc)]
-
-
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class Point(Strict):
-    x: float
-    y: float
-
-    @field_validator("x", "y")
-    @classmethod
-    def _finite_xy(cls, v: float) -> float:
-        return _finite(v, "coordinate")
-
-
-class SegmentIn(Strict):
-    type: SegmentType
-    orientation: Orientation | None = None
-    x1: float
-    y1: float
-    x2: float
-    y2: float
-    confidence: float = Field(1.0, ge=0, le=1)
-
-    @field_validator("x1", "y1", "x2", "y2")
-    @classmethod
-    def _finite_xy(cls, v: float) -> float:
-        return _finite(v, "coordinate")
-
-
-class CrossingIn(Strict):
-    type: CrossingType
-    x: float
-    y: float
-    w: float = Field(0.0, ge=0)
-    h: float = Field(0.0, ge=0)
-    confidence: float = Field(1.0, ge=0, le=1)
-
-    @field_validator("x", "y", "w", "h")
-    @classmethod
-    def _finite_xy(cls, v: float) -> float:
-        return _finite(v, "coordinate")
-
-
-class Candidates(Strict):
-    segments: list[SegmentIn] = Field(default_factory=list, max_length=MAX_CANDIDATES)
-    crossings: list[CrossingIn] = Field(default_factory=list, max_length=MAX_CANDIDATES)
-
-
-class GraspRequest(Strict):
-    candidates: Candidates
-    policy: Policy = "sis"
-    cell: Text | None = Field(None, max_length=100)
-    garment_id: Text | None = Field(None, max_length=36)
-    seed: int | None = Field(
-        None,
-        ge=0,
-        le=SEED_MAX,
-        description="Seed of the random policies, for reproducible baselines",
-    )
-
-
-class GraspResponse(BaseModel):
-    left: Point
-    right: Point
-    csst: tuple[str, str] | None = Field(
-        description="The chosen pair's CSST; none for the mask baselines (no seams)"
-    )
-    score: float | None
-    trials: int = Field(description="M_kl of the chosen CSST")
-    policy: str
-    matrix_version: int
-    candidates: dict
-    timing_ms: dict[str, float]
-
-
-class TrialCreate(Strict):
-    source: Source
-    policy: Text = Field(min_length=1, max_length=100)
-    cell: Text = Field("default", min_length=1, max_length=100)
-    garment_id: Text | None = Field(None, max_length=36)
-    max_steps: int = Field(5, ge=1, le=20)
-    id: str | None = Field(
-        None,
-        pattern=r"^[A-Za-z0-9_-]{8,36}$",
-        description="Client-chosen id: creating again with the same body is a no-op (offline robots)",
-    )
-
-
-class StepCreate(Strict):
-    index: int = Field(ge=1, le=1000)
-    csst: tuple[DmType, DmType] | None = Field(
-        None,
-        description="Required for an ok step, except in a trial of a mask baseline "
-        "(mask-random, mask-farthest: no seams); inward counts as dotted",
-    )
-    left: Point | None = None
-    right: Point | None = None
-    ncov: float | None = Field(None, ge=0, le=NCOV_MAX)
-    iou: float | None = Field(None, ge=0, le=1)
-    outcome: Outcome = "ok"
-    extra: Annotated[dict | None, AfterValidator(check_extra)] = Field(
-        None,
-        description=f"Free-form details (image ids, timings): at most {EXTRA_MAX_BYTES} bytes "
-        f"as JSON, {EXTRA_MAX_DEPTH} levels deep",
-    )
-
-    @field_validator("ncov", "iou", mode="before")
-    @classmethod
-    def _reject_nan(cls, v):
-        if isinstance(v, float) and not math.isfinite(v):
-            raise ValueError("must be a finite number")
-        return v
-
-    def canonical(self) -> tuple[str, str] | None:
-        return canonical_csst(*self.csst) if self.csst else None
-
-    @model_validator(mode="after")
-    def _ok_step_is_complete(self) -> StepCreate:
-        if self.outcome == "ok":
-            # csst: checked against the trial's policy (service.db.store.add_step)
-            missing = [n for n in ("left", "right", "ncov") if getattr(self, n) is None]
-            if missing:
-                raise ValueError(f"an ok step needs {', '.join(missing)}")
-        return self
 
 
 class StepOut(BaseModel):
@@ -235,24 +113,6 @@ class TrialOut(BaseModel):
     created_at: UtcDatetime
     closed_at: UtcDatetime | None
     steps: list[StepOut]
-
-
-class TrialCreated(BaseModel):
-    id: str
-
-
-class TrialClose(Strict):
-    flattened_early: bool
-
-
-class TrialClosed(BaseModel):
-    matrix_version: int
-    counted: bool = Field(description="Complete (no failure): enters the statistics")
-    in_matrix: bool = Field(
-        False,
-        description="Counted and a human demonstration or a DMIM policy's trial: it changed U",
-    )
-    already_closed: bool = False
 
 
 class MatrixEntryOut(BaseModel):

@@ -22,7 +22,7 @@ def write_atomic(path: Path, data: bytes, what: str = "a file") -> None:
     (``sis_contract.files.atomic_write_bytes``); a full or read-only data folder is the
     storage problem (503), not a traceback."""
     try:
-        atomic_write_bytes(path, data)
+        atomic_write_bytes(path, data, durable=False)
     except OSError as exc:
         if exc.errno in STORAGE_ERRNOS:
             raise storage_problem(exc, what) from None

@@ -17,13 +17,18 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 REPO = Path(__file__).resolve().parents[2]
 SIM_CELL_CONFIG = REPO / "robot_client" / "configs" / "sim-cell.toml"
 MODEL_NAMES = ("sle", "scd1", "scd2")
 
 
-def start_server(settings) -> tuple[object, threading.Thread]:
+if TYPE_CHECKING:
+    import uvicorn
+
+
+def start_server(settings) -> tuple[uvicorn.Server, threading.Thread]:
     import uvicorn
 
     from service.api.app import create_app
@@ -76,8 +81,7 @@ def robot_command(
 def demo(args: argparse.Namespace) -> int:
     from service.settings import Settings
 
-    base = Settings()
-    overrides = {"host": "127.0.0.1", "port": args.port}
+    overrides: dict[str, object] = {"host": "127.0.0.1", "port": args.port}
     if args.data_dir:
         overrides["data_dir"] = args.data_dir
     settings = Settings(**overrides)

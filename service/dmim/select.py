@@ -34,7 +34,6 @@ import numpy as np
 from service.dmim.matrix import MatrixEntry
 from service.dmim.types import CROSSING_TYPES, DM_INDEX, DM_TYPES, Csst, all_cssts, dm_type
 
-POLICIES = ("sis", "sis-init", "sis-no-seams", "sis-ucb", "random")
 UCB_C = 0.2
 """The exploration weight of ``sis-ucb``: u_kl is a mean ncov (0..1), so a CSST tried once
 among ten trials gets a bonus of 0.3, one tried five times 0.14."""

@@ -29,6 +29,8 @@ GRASP = {
     "right": {"x": 50.0, "y": 22.0},
     "csst": ["shoulder", "dotted"],
     "score": 0.8,
+    "trials": 4,
+    "policy": "sis",
     "matrix_version": 3,
     "candidates": {"segments": [], "crossings": []},
     "timing_ms": {"total": 1.0},
@@ -177,7 +179,7 @@ def test_a_write_race_409_is_retried_and_a_differing_step_409_is_not():
     )
     waits = []
     with make_client(lambda request: next(answers), sleep=waits.append) as client:
-        assert client.post_step("t1", StepRecord(index=2)) == 201
+        assert client.post_step("t1", StepRecord(index=2, outcome="motion_failure")) == 201
     assert waits == [1.0]
 
     calls = []
@@ -187,7 +189,7 @@ def test_a_write_race_409_is_retried_and_a_differing_step_409_is_not():
         return problem(409, "conflict", "step 2 is stored with another body")
 
     with make_client(differs) as client, pytest.raises(ServiceRejected, match="another body"):
-        client.post_step("t1", StepRecord(index=2))
+        client.post_step("t1", StepRecord(index=2, outcome="motion_failure"))
     assert len(calls) == 1
 
 

@@ -8,6 +8,7 @@ import io
 import json
 import pathlib
 import socket
+import tempfile
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -210,7 +211,14 @@ def refuse_writes(monkeypatch, backend):
             )
         return original(self, data)
 
+    def mkstemp(*args, dir=None, **kwargs):  # the atomic writes' temporary file
+        if state["errno"] is not None and str(dir).startswith(str(backend.data_dir)):
+            raise OSError(state["errno"], f"simulated: {errno.errorcode[state['errno']]}", dir)
+        return original_mkstemp(*args, dir=dir, **kwargs)
+
+    original_mkstemp = tempfile.mkstemp
     monkeypatch.setattr(pathlib.Path, "write_bytes", write_bytes)
+    monkeypatch.setattr(tempfile, "mkstemp", mkstemp)
     return state
 
 

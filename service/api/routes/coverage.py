@@ -17,7 +17,6 @@ import uuid
 from datetime import datetime
 from functools import lru_cache
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 from fastapi import APIRouter, Query, Request, Response, status
@@ -43,6 +42,7 @@ from service.db import store
 from service.db.models import CellBackground, Garment
 from service.imageio import encode_png
 from service.settings import Settings
+from sis_contract.api import CoverageOut
 
 router = APIRouter(tags=["garments and coverage"])
 
@@ -65,18 +65,6 @@ class GarmentOut(BaseModel):
     width: int
     height: int
     created_at: UtcDatetime
-
-
-class CoverageOut(BaseModel):
-    coverage_px: int
-    reference: Literal["background", "none"]
-    """Whether the cell's empty-table background was used (none posted: the image alone)."""
-    ncov: float | None
-    iou: float | None
-    iou_normalized: float | None
-    width: int
-    height: int
-    timing_ms: dict[str, float]
 
 
 class BackgroundOut(BaseModel):

@@ -144,7 +144,8 @@ async def grasp(request: Request) -> GraspResponse:
         except ValidationError as exc:
             raise _validation_problem(exc) from None
         candidates = body.candidates.model_dump()
-        policy, seed, timing = body.policy, body.seed, {}
+        policy, seed = body.policy, body.seed
+        timing: dict[str, float] = {}
         if policy in MASK_POLICIES:
             raise Problem(
                 422,
