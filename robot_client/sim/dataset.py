@@ -140,7 +140,9 @@ class WorldSource:
 
         # for_kind refuses a kind it does not know, with the known ones in its message
         spec = GarmentSpec.for_kind(
-            cast(GarmentKind, kind), size=float(rng.uniform(0.85, 1.15)), edge_length_m=edge_length_m
+            cast(GarmentKind, kind),
+            size=float(rng.uniform(0.85, 1.15)),
+            edge_length_m=edge_length_m,
         )
         return build_garment(spec)
 

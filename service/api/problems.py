@@ -161,6 +161,7 @@ def _hoist_defs(node, schemas: dict) -> None:
 
 def install(app: FastAPI) -> None:
     document(app)
+
     @app.exception_handler(Problem)
     async def _problem(request: Request, exc: Problem):
         extra = dict(exc.extra)

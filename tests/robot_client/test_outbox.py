@@ -315,7 +315,10 @@ def test_a_truncated_outbox_file_is_refused(tmp_path):
     with Outbox(path) as outbox:
         trial_id = outbox.create_trial(TrialCreate(policy="sis"))
         for index in range(1, 100):
-            outbox.post_step(trial_id, StepRecord(index=index, outcome="motion_failure", extra={"note": "x" * 500}))
+            outbox.post_step(
+                trial_id,
+                StepRecord(index=index, outcome="motion_failure", extra={"note": "x" * 500}),
+            )
     size = path.stat().st_size
     with path.open("r+b") as file:
         file.truncate(size // 2)
