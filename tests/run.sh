@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# The test command: installs what the tests need into .venv/ and runs the whole suite.
-# Extra arguments go to pytest (e.g. `bash tests/run.sh -k matrix`).
+# The test command: installs what the tests need into .venv/, runs the static checks
+# (tests/lint.sh: ruff, ruff format, import-linter, mypy) and the whole suite.
+# Extra arguments go to pytest (e.g. `bash tests/run.sh -k matrix`); SIS_SKIP_LINT=1 leaves
+# the static checks out, and `-m "not slow and not browser"` is the fast loop.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -18,6 +20,10 @@ if ! command -v chromium >/dev/null 2>&1; then
   else
     echo "chromium is missing: install it (sudo apt-get install chromium) for the browser tests" >&2
   fi
+fi
+
+if [ "${SIS_SKIP_LINT:-0}" != "1" ]; then
+  bash tests/lint.sh
 fi
 
 exec .venv/bin/python -m pytest "$@"

@@ -271,13 +271,14 @@ def _triangulate_panel(spec: GarmentSpec, panel: int) -> _Panel:
     # Internal seams get their own vertices; an end that meets the outline is joined to
     # the outline vertex there, so that a seam reaches its crossing.
     internal = _internal_seams(spec, panel)
-    internal_samples, internal_ends = [], []
+    internal_samples: list[np.ndarray] = []
+    internal_ends: list[list[int | str | None]] = []
     for _, _, line in internal:
         closed_line = bool(np.allclose(line[0], line[-1]))
         samples = _resample(line, h)[: -1 if closed_line else None]
         clear = _distance_to_polylines(samples, outline_segments) > 0.35 * h
         samples = samples[_inside(samples, outline) & clear]
-        ends = []
+        ends: list[int | str | None] = []
         for end in () if closed_line else (line[0], line[-1]):
             gap = np.linalg.norm(outline - end, axis=1)
             ends.append(int(gap.argmin()) if gap.min() < 0.5 * h else None)
@@ -322,9 +323,9 @@ def _triangulate_panel(spec: GarmentSpec, panel: int) -> _Panel:
             run.append(run[0])
         else:
             run = (
-                [e for e in ends[:1] if e is not None]
+                [e for e in ends[:1] if isinstance(e, int)]
                 + run
-                + [e for e in ends[1:] if e is not None]
+                + [e for e in ends[1:] if isinstance(e, int)]
             )
         internal_vertices.append((kind, np.array(run, dtype=np.int64)))
     return _Panel(points, faces, pieces, piece_vertices, internal_vertices)

@@ -139,7 +139,7 @@ def document(app: FastAPI) -> None:
         app.openapi_schema = schema
         return schema
 
-    app.openapi = openapi
+    app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented override
 
 
 def _hoist_defs(node, schemas: dict) -> None:

@@ -17,7 +17,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 REPO = Path(__file__).resolve().parents[2]
 SIM_CELL_CONFIG = REPO / "robot_client" / "configs" / "sim-cell.toml"
@@ -81,7 +81,7 @@ def robot_command(
 def demo(args: argparse.Namespace) -> int:
     from service.settings import Settings
 
-    overrides: dict[str, object] = {"host": "127.0.0.1", "port": args.port}
+    overrides: dict[str, Any] = {"host": "127.0.0.1", "port": args.port}
     if args.data_dir:
         overrides["data_dir"] = args.data_dir
     settings = Settings(**overrides)

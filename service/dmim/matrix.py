@@ -91,14 +91,17 @@ def contributions(trial: TrialRecord) -> list[Contribution]:
     if not trial.teaches_matrix:
         return []
     steps = sorted(trial.steps, key=lambda s: s.index)
-    ncovs = [float(s.ncov) for s in steps]  # counted => no None
+    ncovs = [s.ncov for s in steps if s.ncov is not None]
+    first_csst = steps[0].csst
+    if first_csst is None or len(ncovs) != len(steps):  # counted: every ok step has them
+        raise ValueError(f"trial {trial.id} teaches the matrix without a CSST or an ncov")
     out = [
         Contribution(
             "first_step",
             trial.source,
             trial.policy,
             trial.cell,
-            steps[0].csst,
+            first_csst,
             math.fsum(ncovs) / len(ncovs),
         )
     ]

@@ -122,7 +122,7 @@ def photometric(rng: np.random.Generator, image: np.ndarray, aug: Augmentation) 
         hsv[..., 0] = (hsv[..., 0] + rng.uniform(-aug.hue_deg, aug.hue_deg) / 2) % 180
         hsv[..., 1] *= rng.uniform(1 - aug.saturation, 1 + aug.saturation)
         image = cv2.cvtColor(np.clip(hsv, 0, 255).astype(np.uint8), cv2.COLOR_HSV2RGB)
-    out = image.astype(np.float32)
+    out: np.ndarray = image.astype(np.float32)
     if aug.contrast > 0:
         mean = out.mean()
         out = (out - mean) * rng.uniform(1 - aug.contrast, 1 + aug.contrast) + mean
