@@ -35,13 +35,20 @@ _GC.loader.exec_module(grasp_choice)
 
 
 def start_states(
-    kind: str, edge: float, seeds: list[int], path: Path, max_repeats: int, log
+    kind: str,
+    edge: float,
+    seeds: list[int],
+    path: Path,
+    max_repeats: int,
+    log,
+    settings: dict | None = None,
 ) -> dict[str, np.ndarray]:
-    """The Randomize state of every seed, from ``path`` where it is there, else made and added."""
+    """The Randomize state of every seed, from ``path`` where it is there, else made (by the
+    default world with ``settings`` over it) and added."""
     states = dict(np.load(path)) if path.exists() else {}
     missing = [s for s in seeds if str(s) not in states]
     if missing:
-        world = grasp_choice.make_world(kind, edge)
+        world = grasp_choice.make_world(kind, edge, settings=settings)
         for seed in missing:
             world.reset_flat()
             result = world.randomize(
@@ -103,6 +110,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--max-repeats", type=int, default=3, help="Randomize drops at most")
     parser.add_argument("--states", type=Path, default=None, help="start-state cache (.npz)")
     parser.add_argument("--set", action="append", default=[], metavar="GROUP.NAME=VALUE")
+    parser.add_argument(
+        "--state-set",
+        action="append",
+        default=[],
+        metavar="GROUP.NAME=VALUE",
+        help="overrides for the world that makes missing start states",
+    )
     args = parser.parse_args(argv)
     choices = [c for c in args.choices.split(",") if c]
     unknown = set(choices) - set(grasp_choice.CHOICES)
@@ -112,11 +126,18 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("--steps and --max-repeats must be at least 1")
     try:
         settings = grasp_choice.parse_settings(args.set)
+        state_settings = grasp_choice.parse_settings(args.state_set)
     except ValueError as err:
         parser.error(str(err))
     path = args.states or Path(f"/tmp/fling-states-{args.garment}-{args.edge_length}.npz")
     states = start_states(
-        args.garment, args.edge_length, args.seeds, path, args.max_repeats, sys.stderr
+        args.garment,
+        args.edge_length,
+        args.seeds,
+        path,
+        args.max_repeats,
+        sys.stderr,
+        state_settings,
     )
     print(
         json.dumps(

@@ -39,7 +39,7 @@ import numpy as np
 from scipy import stats
 from scipy.spatial import ConvexHull
 
-from robot_client.params import FlingParams, PrimitiveParams
+from robot_client.params import FlingParams, PrimitiveParams, RandomizeParams
 from robot_client.sim.engine import PbdParams
 from robot_client.sim.garments import GarmentSpec
 from robot_client.sim.world import SimWorld, SimWorldConfig, cuff_corners
@@ -105,9 +105,14 @@ def _restore(world: SimWorld, positions: np.ndarray) -> None:
 
 # The simulated cell as it was at commit 0e44a20, before its start states had variety and
 # before the fling was calibrated: Randomize from one height and point, no turn, clean
-# releases and exact grasps; the stretch at 0.55 m, 0.25 m behind the table centre, the
-# stroke's top at 0.70 m and a lay-down 0.45 m back.
-BEFORE_FLING = {"lift_height_m": 0.55, "fling_height_m": 0.70, "lay_down_backward_m": 0.45}
+# releases and exact grasps; lifts at 0.5 m/s, the stretch at 0.55 m, 0.25 m behind the
+# table centre, the stroke's top at 0.70 m and a lay-down 0.45 m back in 0.9 s.
+BEFORE_FLING = {
+    "lift_height_m": 0.55,
+    "fling_height_m": 0.70,
+    "lay_down_backward_m": 0.45,
+    "lay_down_duration_s": 0.9,
+}
 BEFORE = SimWorldConfig(
     randomize_height_spread_m=0.0,
     randomize_release_spread_m=0.0,
@@ -115,17 +120,25 @@ BEFORE = SimWorldConfig(
     release_noise_m_s=0.0,
     grasp_noise_m=0.0,
     fling_start_back_m=0.25,
-    primitives=PrimitiveParams(fling=FlingParams(**BEFORE_FLING)),
+    primitives=PrimitiveParams(
+        fling=FlingParams(**BEFORE_FLING), randomize=RandomizeParams(lift_speed_m_s=0.5)
+    ),
 )
 
 
-SETTINGS = {"engine": PbdParams, "fling": FlingParams, "world": SimWorldConfig}
+SETTINGS = {
+    "engine": PbdParams,
+    "fling": FlingParams,
+    "randomize": RandomizeParams,
+    "world": SimWorldConfig,
+}
 
 
 def parse_settings(items: list[str]) -> dict[str, dict]:
     """``GROUP.NAME=VALUE`` strings into ``{GROUP: {NAME: VALUE}}``, checked against the models.
 
-    ``engine`` is ``PbdParams``, ``fling`` the cell's ``FlingParams``, ``world``
+    ``engine`` is ``PbdParams``, ``fling`` the cell's ``FlingParams``, ``randomize`` its
+    ``RandomizeParams`` (whose lift speed is also Grasp&Fling's), ``world``
     ``SimWorldConfig``; a value is read as JSON (a number, ``true``, a list).
     """
     out: dict[str, dict] = {group: {} for group in SETTINGS}
@@ -155,8 +168,13 @@ def make_world(kind: str, edge: float, physics: str = "current", settings=None) 
     config = BEFORE if physics == "before" else SimWorldConfig()
     config = config.model_copy(update=settings.get("world", {}))
     fling = config.primitives.fling.model_copy(update=settings.get("fling", {}))
+    randomize = config.primitives.randomize.model_copy(update=settings.get("randomize", {}))
     config = config.model_copy(
-        update={"primitives": config.primitives.model_copy(update={"fling": fling})}
+        update={
+            "primitives": config.primitives.model_copy(
+                update={"fling": fling, "randomize": randomize}
+            )
+        }
     )
     config = SimWorldConfig(**config.model_dump())  # validated as a whole
     engine = PbdParams(**settings.get("engine", {}))
@@ -274,7 +292,7 @@ def main(argv: list[str] | None = None) -> None:
         default=[],
         metavar="GROUP.NAME=VALUE",
         help="override one parameter: engine.* (PbdParams), fling.* (FlingParams), "
-        "world.* (SimWorldConfig); repeatable",
+        "randomize.* (RandomizeParams), world.* (SimWorldConfig); repeatable",
     )
     args = parser.parse_args(argv)
     choices = CHOICES if args.choices == "all" else tuple(s for s in args.choices.split(",") if s)

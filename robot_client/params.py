@@ -17,23 +17,44 @@ class RandomizeParams(BaseModel):
     lift_height_m: float = Field(0.78, gt=0, description="Release height above the table")
     ncov_threshold: float = Field(0.4, gt=0, le=1, description="Repeat until ncov is below this")
     max_repeats: int = Field(10, ge=1, description="Give up (and report) after this many tries")
-    lift_speed_m_s: float = Field(0.5, gt=0)
+    lift_speed_m_s: float = Field(
+        1.0,
+        gt=0,
+        description="Peak speed of a lift (Randomize and Grasp&Fling), half the arms' 2 m/s",
+    )
 
 
 class FlingParams(BaseModel):
     """Grasp&Fling (paper, Sec. V-A-1), after FlingBot: lift, stretch, fling, lay down."""
 
-    lift_height_m: float = Field(0.55, gt=0, description="Height of the grippers while stretching")
+    lift_height_m: float = Field(
+        0.80,
+        gt=0,
+        description="Height of the grippers while stretching: a T-shirt held by its shoulders "
+        "hangs 0.66 m, so its hem clears the table",
+    )
     stretch_force_n: float = Field(0.8, gt=0, description="Stop stretching at this pulling force")
     max_width_m: float = Field(0.9, gt=0, description="Width cap of the stretch")
     stretch_speed_m_s: float = Field(0.08, gt=0)
     stretch_timeout_s: float = Field(6.0, gt=0)
     fling_forward_m: float = Field(0.35, gt=0, description="Forward stroke of the fling")
-    fling_height_m: float = Field(0.70, gt=0, description="Top of the fling stroke")
+    fling_height_m: float = Field(
+        0.88, gt=0, description="Top of the fling stroke (under the arms' 0.90 m workspace)"
+    )
     fling_duration_s: float = Field(0.6, gt=0, description="Quintic forward stroke duration")
-    lay_down_backward_m: float = Field(0.45, gt=0, description="Backward travel while laying down")
+    lay_down_backward_m: float = Field(
+        0.70,
+        gt=0,
+        description="Backward travel while laying down: about the hanging length, so that the "
+        "garment is laid out along the table rather than dropped onto its hem",
+    )
     lay_down_height_m: float = Field(0.03, ge=0, description="Height at which the grippers release")
-    lay_down_duration_s: float = Field(0.9, gt=0)
+    lay_down_duration_s: float = Field(
+        1.1,
+        gt=0,
+        description="Quintic lay-down duration: 1.1 m of travel from the stroke's top peaks "
+        "at 1.9 m/s, under the arms' 2 m/s",
+    )
     settle_timeout_s: float = Field(5.0, gt=0)
 
 

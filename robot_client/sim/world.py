@@ -57,7 +57,10 @@ class SimWorldConfig(BaseModel):
     home_height_m: float = Field(0.30, gt=0, description="Where the grippers wait")
     home_spread_m: float = Field(0.70, gt=0, description="Distance between the waiting grippers")
     fling_start_back_m: float = Field(
-        0.25, description="The stretch happens this far behind the table centre (towards the robot)"
+        0.0,
+        description="The stretch happens this far behind the table centre (towards the robot); "
+        "over the centre, the fling's 0.35 m stroke and 0.7 m lay-down end 0.35 m behind it, "
+        "0.15 m inside the robot's edge, and lay the garment across the middle of the table",
     )
     travel_speed_m_s: float = Field(0.5, gt=0, description="Peak speed carrying the garment")
     cycle_s: float = Field(0.008, gt=0, description="The arms' controller cycle")

@@ -17,6 +17,7 @@ from robot_client.drivers.denso import DensoArm, DensoHandGripper
 from robot_client.drivers.modbus_gripper import ModbusGripper
 from robot_client.fakes.rc8 import FakeRC8
 from robot_client.fakes.rdt import FakeRdtSensor
+from robot_client.params import FlingParams
 
 # Each fake RC8 starts at (350, 0, 450) mm in its base frame; with these base origins
 # the tool points are at (0.35, -0.2, 0.45) and (0.85, -0.2, 0.45) on the table.
@@ -130,7 +131,7 @@ stretch_force_n = 0.6
     cell = build_cell(load_cell_config(write_config(tmp_path, DUMMY_PORTS, extra=extra)))
     assert cell.limits.force_abort_n == 12.5
     assert cell.params.fling.stretch_force_n == 0.6
-    assert cell.params.fling.fling_height_m == 0.70  # the rest keeps params.py's values
+    assert cell.params.fling.fling_height_m == FlingParams().fling_height_m  # the rest: params.py
 
 
 @pytest.mark.parametrize(

@@ -15,11 +15,17 @@ _SPEC.loader.exec_module(grasp_choice)
 
 def test_settings_reach_the_engine_the_fling_and_the_world():
     settings = grasp_choice.parse_settings(
-        ["engine.air_drag=4.5", "fling.lift_height_m=0.8", "world.grasp_noise_m=0"]
+        [
+            "engine.air_drag=4.5",
+            "fling.lift_height_m=0.8",
+            "randomize.lift_speed_m_s=0.7",
+            "world.grasp_noise_m=0",
+        ]
     )
     world = grasp_choice.make_world("tshirt", 0.1, settings=settings)
     assert world.engine.params.air_drag == 4.5
     assert world.config.primitives.fling.lift_height_m == 0.8
+    assert world.config.primitives.randomize.lift_speed_m_s == 0.7
     assert world.config.grasp_noise_m == 0
     default = grasp_choice.make_world("tshirt", 0.1)
     assert default.engine.params.air_drag != 4.5
