@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import errno
 import logging
+from collections.abc import Iterable, Mapping
+from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -50,6 +52,30 @@ class Problem(Exception):
         self.detail = detail
         self.kind = kind or title.lower().replace(" ", "-")
         self.extra = extra
+
+
+def validation_problem(errors: Iterable[Mapping[str, Any]]) -> Problem:
+    """Validation errors (pydantic's or FastAPI's) as the 422 ``invalid-request`` problem,
+    each error's place and message listed, or the 400 ``malformed-json`` problem when the
+    body is not JSON at all."""
+    items = [
+        {
+            "loc": ".".join(str(p) for p in e.get("loc", ())),
+            "msg": e.get("msg", ""),
+            "type": e.get("type", ""),
+        }
+        for e in errors
+    ]
+    if any(e["type"] == "json_invalid" for e in items):
+        return Problem(
+            400,
+            "Malformed JSON",
+            "the request body is not valid JSON",
+            "malformed-json",
+            errors=items,
+        )
+    detail = "; ".join(f"{e['loc']}: {e['msg']}" for e in items[:5]) or "invalid request"
+    return Problem(422, "Invalid request", detail, "invalid-request", errors=items)
 
 
 def problem_response(
@@ -177,22 +203,9 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError):
-        errors = []
-        for err in exc.errors():
-            loc = ".".join(str(p) for p in err.get("loc", ()))
-            errors.append({"loc": loc, "msg": err.get("msg", ""), "type": err.get("type", "")})
-        detail = "; ".join(f"{e['loc']}: {e['msg']}" for e in errors[:5]) or "invalid request"
-        if any(e["type"] == "json_invalid" for e in errors):
-            return problem_response(
-                request,
-                400,
-                "Malformed JSON",
-                "the request body is not valid JSON",
-                "malformed-json",
-                errors=errors,
-            )
+        problem = validation_problem(exc.errors())
         return problem_response(
-            request, 422, "Invalid request", detail, "invalid-request", errors=errors
+            request, problem.status, problem.title, problem.detail, problem.kind, **problem.extra
         )
 
     @app.exception_handler(StarletteHTTPException)

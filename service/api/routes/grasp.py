@@ -11,7 +11,7 @@ from pydantic import ValidationError
 
 from service.api.deps import WriteRole, in_session
 from service.api.perception import detect_for_policy, read_image_form
-from service.api.problems import Problem
+from service.api.problems import Problem, validation_problem
 from service.api.routes.coverage import _background
 from service.api.schemas import SEED_MAX, GraspRequest, GraspResponse, Point
 from service.coverage.segmentation import CoverageInputError, segment_garment
@@ -27,23 +27,6 @@ from service.dmim.select import (
 )
 
 router = APIRouter(tags=["perception and decision"])
-
-
-def _validation_problem(exc: ValidationError) -> Problem:
-    errors = [
-        {"loc": ".".join(str(p) for p in e["loc"]), "msg": e["msg"], "type": e["type"]}
-        for e in exc.errors()
-    ]
-    detail = "; ".join(f"{e['loc']}: {e['msg']}" for e in errors[:5])
-    if any(e["type"] == "json_invalid" for e in errors):
-        return Problem(
-            400,
-            "Malformed JSON",
-            "the request body is not valid JSON",
-            "malformed-json",
-            errors=errors,
-        )
-    return Problem(422, "Invalid request", detail, "invalid-request", errors=errors)
 
 
 def decide(
@@ -142,7 +125,7 @@ async def grasp(request: Request) -> GraspResponse:
         try:
             body = await run_in_threadpool(GraspRequest.model_validate_json, raw)
         except ValidationError as exc:
-            raise _validation_problem(exc) from None
+            raise validation_problem(exc.errors()) from None
         candidates = body.candidates.model_dump()
         policy, seed = body.policy, body.seed
         timing: dict[str, float] = {}
