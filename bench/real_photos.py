@@ -8,7 +8,10 @@ yellow discs joined by a line) and, for a model with a garment head, the outline
 garment gate (thin orange: detections outside it are dropped). A pair counts as "on the shirt" when both points lie
 inside the photo's annotated aRTF box (``artf-boxes.json``) and on the garment mask of the
 service's own segmentation (``service.coverage``); the SIS photo has no box, so only the
-mask. Prints one line a photo and a summary; writes the sheet.
+mask. Each point's distance to the box and to the mask (0 inside) is printed too, and the
+summary also counts the pairs whose points lie within ``NEAR`` (2 % of the photo's longer
+side) of both: a crossing sits on the shirt's outline, where one pixel decides "on".
+Prints one line a photo and a summary; writes the sheet.
 
     .venv/bin/python bench/real_photos.py [--out docs/images/real-grasp-contact-sheet.png] [--json]
 """
@@ -39,6 +42,25 @@ CROSSING_COLOURS = {
     "bottom_hem": (255, 0, 255),
     "neck_point": (0, 255, 255),
 }
+
+
+NEAR = 0.02  # of the photo's longer side
+
+
+def distance_to_box(x: float, y: float, box: list[int] | None) -> float:
+    if box is None:
+        return 0.0
+    dx = max(box[0] - x, 0.0, x - box[2])
+    dy = max(box[1] - y, 0.0, y - box[3])
+    return float(np.hypot(dx, dy))
+
+
+def distance_to_mask(x: float, y: float, mask: np.ndarray) -> float:
+    if not mask.any():
+        return float("inf")
+    outside = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 3)
+    h, w = mask.shape
+    return float(outside[min(h - 1, max(0, round(y))), min(w - 1, max(0, round(x)))])
 
 
 def photos() -> list[Path]:
@@ -166,7 +188,13 @@ def main() -> None:
                 in_box = box is None or all(
                     box[0] <= x <= box[2] and box[1] <= y <= box[3] for x, y in pts
                 )
+                near = NEAR * max(h, w)
+                far = max(
+                    max(distance_to_box(x, y, box), distance_to_mask(x, y, mask)) for x, y in pts
+                )
                 row.update(
+                    farthest_px=round(far, 1),
+                    near_shirt=bool(far <= near),
                     csst=answer["csst"],
                     segments=len(answer["candidates"].get("segments", [])),
                     crossings=len(answer["candidates"].get("crossings", [])),
@@ -194,9 +222,11 @@ def main() -> None:
     for row in results:
         print(json.dumps(row))
     ok = sum(r["on_shirt"] for r in results)
+    near = sum(r.get("near_shirt", False) for r in results)
     answered = sum(r["status"] == 200 for r in results)
     print(
-        f"{answered}/{len(results)} answered 200; both points on the shirt in {ok}/{len(results)}"
+        f"{answered}/{len(results)} answered 200; both points on the shirt in {ok}/{len(results)}, "
+        f"within {NEAR:.0%} of the photo's side of it in {near}/{len(results)}"
     )
     print(f"contact sheet: {args.out}")
 
