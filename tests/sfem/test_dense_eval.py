@@ -104,25 +104,15 @@ def test_grid_iou_moves_the_mask_onto_the_output_grid():
 def test_evaluate_sfem_records_its_figures_in_the_cards(data, tmp_path, capsys):
     import warnings
 
+    from test_dense_sfem import tiny
+
     from service.cli import main
     from service.sfem.dense import DenseModelCard
-    from service.sfem.dense_train import DenseTrainConfig, train_dense
+    from service.sfem.dense_train import train_dense
 
     folders = {}
     for task in ("sle+scd1", "scd2"):
-        config = DenseTrainConfig(
-            task=task,
-            data=[str(data)],
-            out=str(tmp_path / task),
-            imgsz=64,
-            crop=64,
-            batch=4,
-            epochs=1,
-            base_channels=4,
-            val_fraction=0.5,
-            val_metric_images=2,
-            threads=1,
-        )
+        config = tiny(data, tmp_path / task, task=task, epochs=1, val_metric_images=2)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             train_dense(config)
