@@ -9,6 +9,7 @@ import sys
 import time
 
 import httpx
+import pytest
 
 from tests.conftest import free_port
 
@@ -58,6 +59,7 @@ def test_serve_answers_healthz(tmp_path):
         proc.wait(timeout=20)
 
 
+@pytest.mark.slow
 def test_serve_refuses_open_bind_without_keys(tmp_path):
     result = sis(
         "serve", "--host", "0.0.0.0", "--data-dir", str(tmp_path), env={"SIS_API_KEYS": ""}
@@ -65,6 +67,7 @@ def test_serve_refuses_open_bind_without_keys(tmp_path):
     assert result.returncode == 2 and "SIS_API_KEYS" in result.stderr
 
 
+@pytest.mark.slow
 def test_db_commands(tmp_path):
     assert sis("db", "upgrade", "--data-dir", str(tmp_path)).returncode == 0
     current = json.loads(sis("db", "current", "--data-dir", str(tmp_path)).stdout)

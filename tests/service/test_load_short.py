@@ -12,6 +12,7 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+import pytest
 from PIL import Image
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
@@ -73,6 +74,7 @@ def _robot(client, n: int, png: bytes, statuses: list, acknowledged: dict) -> No
         statuses.extend(c.status_code for c in closes)
 
 
+@pytest.mark.slow
 def test_eight_robots_at_once(client, backend):
     png = _png()
     statuses: list[int] = []

@@ -44,6 +44,7 @@ for line in sys.stdin:
 
 
 @pytest.mark.postgres
+@pytest.mark.slow
 def test_replicas_started_together_on_an_empty_schema_all_come_up(tmp_path):
     _postgres_reachable()
     workers = [

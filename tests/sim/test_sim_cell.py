@@ -100,6 +100,7 @@ def test_capture_ground_truth_and_flat_image(sim):
     assert flat.shape == image.shape
 
 
+@pytest.mark.slow
 def test_the_cell_flings_the_simulated_garment_from_image_points():
     config = CellConfig(backend="sim", sim={"options": OPTIONS})
     cell = build_cell(config)

@@ -11,6 +11,7 @@ from robot_client.sim.dataset import SimMeta, check_dataset
 COARSE = ["--edge-length", "0.1", "--imgsz", "128"]
 
 
+@pytest.mark.slow
 def test_dataset_command_writes_a_valid_dataset_from_the_physics(tmp_path, capsys):
     out = tmp_path / "ds"
     code = main(

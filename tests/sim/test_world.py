@@ -50,6 +50,7 @@ def episode():
     return world, steps
 
 
+@pytest.mark.slow
 def test_primitives_keep_the_fabric_sound(episode):
     world, steps = episode
     for name, _, x in steps:
@@ -77,6 +78,7 @@ def test_randomize_crumples_and_a_shoulder_fling_spreads(episode):
     assert max(f.ncov for f in flung) > 0.8
 
 
+@pytest.mark.slow
 def test_the_same_seed_gives_the_same_vertices():
     params = RandomizeParams(max_repeats=1)
     runs = [_world(seed=5).randomize(params, np.random.default_rng(5)) for _ in range(2)]
@@ -92,6 +94,7 @@ def test_the_same_seed_gives_the_same_vertices():
     assert not np.array_equal(worlds[0], other.positions)
 
 
+@pytest.mark.slow
 def test_no_two_randomize_seeds_give_the_same_state_and_a_trial_repeated_varies():
     params = RandomizeParams(max_repeats=1)
     world = _world(edge=0.07)
