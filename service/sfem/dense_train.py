@@ -22,6 +22,7 @@
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import math
 import time
@@ -63,6 +64,7 @@ from service.sfem.evaluate import match_crossings, precision_recall, seam_line_i
 from service.sfem.geometry import SegmentLabel, clip_segment, transform_segment
 from service.sfem.inference import warp_image
 from service.sfem.vocabulary import CROSSING_TYPES, SEAM_TYPES
+from sis_contract.files import atomic_write_bytes
 
 ONNX_ATOL = 1e-3
 INPUT_NAME = "images"
@@ -312,20 +314,24 @@ def export_onnx(model: DenseSeamNet, path: Path, imgsz: int, atol: float = ONNX_
     return diff
 
 
+def save_torch(obj: dict, path: Path) -> None:
+    """``torch.save`` through the contract's atomic write: a crash leaves the old file."""
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
 def export_folder(model: DenseSeamNet, folder: Path, card: DenseModelCard) -> DenseModelCard:
     """Write ``checkpoint.pt``, ``model.onnx`` (checked) and ``card.json`` with file hashes."""
     folder.mkdir(parents=True, exist_ok=True)
-    ckpt = folder / card.checkpoint_file
-    tmp = ckpt.with_name(f".{ckpt.name}.tmp")
-    torch.save(
+    save_torch(
         {
             "version": DENSE_CHECKPOINT_VERSION,
             "model": model.state_dict(),
             "config": model.config.model_dump(),
         },
-        tmp,
+        folder / card.checkpoint_file,
     )
-    tmp.replace(ckpt)
     card.onnx_max_abs_diff = export_onnx(model, folder / card.onnx_file, card.imgsz)
     card.files_sha256 = {
         name: sha256(folder / name) for name in (card.onnx_file, card.checkpoint_file)
@@ -618,8 +624,7 @@ def train_dense(config: DenseTrainConfig, resume: bool = False) -> DenseModelCar
     )
 
     def save_last(epoch: int) -> None:
-        tmp = last.with_name(".last.pt.tmp")
-        torch.save(
+        save_torch(
             {
                 "version": DENSE_CHECKPOINT_VERSION,
                 "config": config.model_dump(),
@@ -631,9 +636,8 @@ def train_dense(config: DenseTrainConfig, resume: bool = False) -> DenseModelCar
                 "train_seconds": train_seconds,
                 "best": best,
             },
-            tmp,
+            last,
         )
-        tmp.replace(last)
 
     def write_log() -> None:
         from service.sfem.dataset import atomic_write_text
