@@ -35,8 +35,8 @@ dt = 0.005
 iterations = 2
 
 [primitives.randomize]
-ncov_threshold = 0.6
-max_repeats = 3
+ncov_threshold = 0.75
+max_repeats = 4
 
 [primitives.fling]
 lift_height_m = 0.55
@@ -89,8 +89,11 @@ def test_the_whole_evaluation_on_the_simulated_cell(service, tmp_path):
             json.loads((out / "trials" / config / f"{i:04d}.json").read_text()) for i in (0, 1)
         ]
         assert [r["seed"] for r in records] == [0, 1]
+        # a trial whose Randomize never crumpled the coarse shirt enough is skipped: no trial
+        assert all(r["trial_id"] or r["skipped"] for r in records)
+        records = [r for r in records if r["trial_id"]]
         stored = [httpx.get(f"{service.url}/v1/trials/{r['trial_id']}").json() for r in records]
-        assert [t["policy"] for t in stored] == [config, config]
+        assert [t["policy"] for t in stored] == [config] * len(records)
         assert {t["cell"] for t in stored} == {"sim-eval"}
         assert summary["trial_ids"][config] == [t["id"] for t in stored]
         for metric in ("ncov", "iou"):
