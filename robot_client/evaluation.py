@@ -33,6 +33,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+from sis_contract.files import atomic_write_text
+
 log = logging.getLogger(__name__)
 
 SEAM_POLICIES = ("sis", "sis-no-seams", "sis-init", "sis-ucb", "random")
@@ -110,19 +112,8 @@ def trial_seed(seed: int, index: int) -> int:
 
 
 def write_json_atomic(path: Path, data: object) -> None:
-    """Write through a temporary file in the same folder, synced, then renamed over ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            json.dump(data, handle, indent=2, sort_keys=True)
-            handle.write("\n")
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """``data`` as sorted, indented JSON through the contract's atomic write (synced)."""
+    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
 def result_path(out: Path, config: str, index: int) -> Path:
@@ -387,7 +378,5 @@ def write_report(
         plots=plots,
     )
     write_json_atomic(out / "summary.json", summary)
-    tmp = out / ".report.md.tmp"
-    tmp.write_text(text)
-    os.replace(tmp, out / "report.md")
+    atomic_write_text(out / "report.md", text)
     return summary
