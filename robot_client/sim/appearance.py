@@ -304,6 +304,9 @@ def _sample_table(rng: np.random.Generator, centre_xy: tuple[float, float]) -> T
         shade += 0.012 * grain + 0.01 * np.sin(grain * 3.0)
     tex *= 1 + shade[..., None]
     _add_clutter(tex, np.random.default_rng(rng.integers(2**63)), (x0, y0), centre_xy)
+    _add_objects_against_garment(
+        tex, np.random.default_rng(rng.integers(2**63)), (x0, y0), centre_xy
+    )
     floor = np.clip(
         np.asarray([0.30, 0.29, 0.28]) * rng.uniform(0.4, 1.4) + rng.normal(0, 0.015, 3), 0, 1
     )
@@ -390,6 +393,55 @@ def _add_clutter(
                 thickness=int(rng.integers(2, 5)),
                 lineType=cv2.LINE_AA,
             )
+
+
+def _add_objects_against_garment(
+    tex: np.ndarray,
+    rng: np.random.Generator,
+    origin: tuple[float, float],
+    centre_xy: tuple[float, float],
+) -> None:
+    """Paint, on some tables, a dark object and its cable where the garment lies.
+
+    In the aRTF photographs a black power strip and its cables touch the shirt, so the
+    camera sees dark fabric-like stripes running into the garment's outline. The garment
+    is drawn over the table, so what lies under it is hidden and the rest meets its edge.
+    Two tables in five carry one or two such objects, 0.12–0.38 m from ``centre_xy``.
+    """
+    if rng.random() >= 0.4:
+        return
+
+    def to_px(xy: np.ndarray) -> np.ndarray:
+        return ((np.asarray(xy) - origin) / TABLE_TEXEL_M).astype(np.float32)
+
+    for _ in range(int(rng.integers(1, 3))):
+        r = rng.uniform(0.12, 0.38)
+        a = rng.uniform(0, 2 * np.pi)
+        centre = np.asarray(centre_xy) + r * np.array([np.cos(a), np.sin(a)])
+        w, h = rng.uniform(0.18, 0.45), rng.uniform(0.035, 0.08)
+        angle = rng.uniform(0, 180)
+        rect = cv2.boxPoints(((0.0, 0.0), (w, h), angle)) + centre
+        poly = np.round(to_px(rect)).astype(np.int32)
+        colour = np.clip(CLUTTER_RGB[int(rng.integers(2))] + rng.normal(0, 0.02, 3), 0, 1)
+        cv2.fillPoly(tex, [poly], colour.tolist())
+        rim = tuple(float(c) for c in colour * rng.uniform(1.2, 2.0))
+        cv2.polylines(tex, [poly], True, rim, thickness=int(rng.integers(1, 3)))
+        # Its cable: from one end of the object, a smooth curve across the table.
+        end = centre + 0.5 * w * np.array([np.cos(np.radians(angle)), np.sin(np.radians(angle))])
+        heading = np.radians(angle) + rng.normal(0, 0.6)
+        pts = [end]
+        for _ in range(int(rng.integers(15, 45))):
+            heading += rng.normal(0, 0.3)
+            pts.append(pts[-1] + 0.02 * np.array([np.cos(heading), np.sin(heading)]))
+        grey = float(rng.uniform(0.03, 0.2))
+        cv2.polylines(
+            tex,
+            [np.round(to_px(np.array(pts))).astype(np.int32)],
+            False,
+            (grey, grey, grey),
+            thickness=int(rng.integers(2, 5)),
+            lineType=cv2.LINE_AA,
+        )
 
 
 def _distance_to_polygon(point: np.ndarray, polygon: np.ndarray) -> float:

@@ -1,8 +1,8 @@
-"""The table's clutter: objects and cables at the edges, never where the garment lies."""
+"""The table's clutter: objects and cables at the edges, and dark objects against the garment."""
 
 import numpy as np
 
-from robot_client.sim.appearance import TABLE_TEXEL_M, _add_clutter
+from robot_client.sim.appearance import TABLE_TEXEL_M, _add_clutter, _add_objects_against_garment
 
 
 def _painted(seed: int, centre=(0.0, 0.0)) -> np.ndarray:
@@ -34,3 +34,19 @@ def test_clutter_stays_out_of_the_garments_disc():
 def test_clutter_is_deterministic_for_a_seed():
     assert np.array_equal(_painted(3), _painted(3))
     assert not np.array_equal(_painted(3), _painted(4))
+
+
+def test_some_tables_have_a_dark_object_against_the_garment():
+    origin, size = (-1.0, -1.0), round(2.0 / TABLE_TEXEL_M) + 1
+    d = _distances(size)
+    near = 0
+    for seed in range(20):
+        tex = np.full((size, size, 3), 0.8, np.float32)
+        _add_objects_against_garment(tex, np.random.default_rng(seed), origin, (0.0, 0.0))
+        painted = np.abs(tex - 0.8).max(axis=2) > 1e-3
+        if painted.any():
+            near += 1
+            # It reaches into the garment's disc, and it is dark (a power strip, a cable).
+            assert painted[d < 0.42].any(), seed
+            assert tex[painted].mean() < 0.4, seed
+    assert 3 <= near <= 14  # two tables in five
