@@ -63,6 +63,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="sle+scd1 without the garment head (for datasets without masks/)",
     )
+    t.add_argument(
+        "--init",
+        type=Path,
+        default=None,
+        help="fine-tune: start from this trained model folder's weights (same network), "
+        "with a new learning-rate schedule",
+    )
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     t.set_defaults(handler=run_train)
 
@@ -147,6 +154,7 @@ def run_train(args: argparse.Namespace) -> int:
             val_fraction=args.val_fraction,
             seam_map_dir=str(args.seam_maps) if args.seam_maps else None,
             garment=not args.no_garment,
+            init=str(args.init) if args.init else None,
             data_command=args.data_command,
             train_command="sis " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
         )

@@ -163,6 +163,9 @@ class DenseModelCard(BaseModel):
     best_val_score: float | None = None
     onnx_max_abs_diff: float | None = None
     files_sha256: dict[str, str] = Field(default_factory=dict)
+    init_from: dict | None = Field(
+        None, description="The model this one was fine-tuned from, and how that was trained"
+    )
     metrics: dict = Field(default_factory=dict, description="Evaluations, by dataset name")
     created_at: datetime = Field(default_factory=lambda: datetime.now(UTC))
 

@@ -98,6 +98,9 @@ class DenseTrainConfig(BaseModel):
     lambda_thres: float = Field(8.0, gt=0, description="Algorithm 1's λ at 640 (scaled)")
     seam_map_dir: str | None = Field(None, description="SCD2: SLE seam-maps (default: GT)")
     garment: bool = Field(True, description="SLE+SCD1: a garment head, trained on the masks")
+    init: str | None = Field(
+        None, description="Start from this model folder's weights (fine-tuning), a new schedule"
+    )
     data_command: str = ""
     train_command: str = ""
 
@@ -536,6 +539,45 @@ def crossing_box_side(samples: list[Sample], scale: float) -> float:
 # --- the loop --------------------------------------------------------------------------------
 
 
+def load_initial_weights(model: DenseSeamNet, folder: Path, config: DenseTrainConfig) -> dict:
+    """Load a trained model folder's ``checkpoint.pt`` into ``model`` (``--init``).
+
+    The network must be the same (task, width, stride, heads); returns what the card
+    records of the starting model: its folder, checkpoint hash and how it was trained.
+    """
+    card_path = folder / "card.json"
+    if not card_path.exists():
+        raise FileNotFoundError(f"--init: {card_path} not found: give a trained model folder")
+    base = DenseModelCard.load(folder)
+    if base.task != config.task:
+        raise ValueError(f"--init: {folder} is a {base.task} model, this run trains {config.task}")
+    if base.config != config.dense_config:
+        raise ValueError(
+            f"--init: {folder}'s network {base.config.model_dump()} differs from this run's "
+            f"{config.dense_config.model_dump()} (match --base-channels and the heads)"
+        )
+    checkpoint = folder / base.checkpoint_file
+    state = torch.load(checkpoint, map_location="cpu", weights_only=True)
+    if state.get("version") != DENSE_CHECKPOINT_VERSION:
+        raise ValueError(
+            f"--init: {checkpoint} is not a version {DENSE_CHECKPOINT_VERSION} checkpoint"
+        )
+    model.load_state_dict(state["model"])
+    print(f"--init: starting from {folder} (best epoch {base.best_epoch} of its run)")
+    return {
+        "folder": str(folder),
+        "checkpoint_sha256": sha256(checkpoint),
+        "dataset": base.dataset,
+        "data_command": base.data_command,
+        "train_command": base.train_command,
+        "train_images": base.train_images,
+        "epochs": base.epochs,
+        "train_seconds": base.train_seconds,
+        "best_val_score": base.best_val_score,
+        "init_from": base.init_from,
+    }
+
+
 def train_dense(config: DenseTrainConfig, resume: bool = False) -> DenseModelCard:
     """Train (or resume) a dense model into ``config.out``; returns the best folder's card."""
     for name in ("imgsz", "crop"):
@@ -593,6 +635,11 @@ def train_dense(config: DenseTrainConfig, resume: bool = False) -> DenseModelCar
         best = state["best"]
     elif resume:
         print(f"--resume: no {last} yet, starting afresh")
+    init_from = (
+        load_initial_weights(model, Path(config.init), config)
+        if config.init is not None and start_epoch == 0
+        else (state["init_from"] if start_epoch and "init_from" in state else None)
+    )
     scale = config.imgsz / max(max(s.width, s.height) for s in samples)
     card = DenseModelCard(
         task=config.task,
@@ -613,6 +660,7 @@ def train_dense(config: DenseTrainConfig, resume: bool = False) -> DenseModelCar
         train_images=len(train_samples),
         val_images=len(val_samples),
         threads=config.threads,
+        init_from=init_from,
     )
     train_set = DenseDataset(train_samples, config, train=True)
     val_set = DenseDataset(val_samples, config, train=False)
@@ -635,6 +683,7 @@ def train_dense(config: DenseTrainConfig, resume: bool = False) -> DenseModelCar
                 "log": [e.model_dump() for e in log],
                 "train_seconds": train_seconds,
                 "best": best,
+                "init_from": init_from,
             },
             last,
         )

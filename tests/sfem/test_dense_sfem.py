@@ -297,6 +297,30 @@ def test_resume_refuses_another_network(data, tmp_path):
         train_dense(tiny(data, tmp_path, epochs=2, base_channels=8), resume=True)
 
 
+def test_init_starts_from_a_trained_folder_and_records_it(trained, data, tmp_path):
+    base, base_card = trained
+    # lr≈0: the fine-tuned weights stay those of the base, so the start is visibly the base.
+    card = quiet_train(tiny(data, tmp_path, epochs=1, lr=1e-12, init=str(base)))
+    assert card.init_from is not None
+    assert card.init_from["folder"] == str(base)
+    assert card.init_from["checkpoint_sha256"] == base_card.files_sha256["checkpoint.pt"]
+    assert card.init_from["epochs"] == base_card.epochs
+    before = torch.load(base / "checkpoint.pt", weights_only=True)["model"]
+    after = torch.load(tmp_path / "checkpoint.pt", weights_only=True)["model"]
+    key = next(k for k, v in before.items() if v.dtype.is_floating_point and v.numel() > 8)
+    assert torch.allclose(before[key], after[key], atol=1e-6)
+    fresh = quiet_train(tiny(data, tmp_path / "fresh", epochs=1, lr=1e-12))
+    assert fresh.init_from is None
+
+
+def test_init_refuses_another_network_or_a_missing_folder(trained, data, tmp_path):
+    base, _ = trained
+    with pytest.raises(ValueError, match="differs"):
+        train_dense(tiny(data, tmp_path / "a", epochs=1, base_channels=8, init=str(base)))
+    with pytest.raises(FileNotFoundError, match="trained model folder"):
+        train_dense(tiny(data, tmp_path / "b", epochs=1, init=str(tmp_path / "none")))
+
+
 def test_a_model_that_predicts_nothing_is_reported(data, tmp_path):
     # one step at a tiny learning rate: the heads stay at their prior, below every threshold
     with pytest.warns(UserWarning, match="predicts nothing"):
