@@ -141,6 +141,11 @@ class GraspResponse(BaseModel):
     matrix_version: int
     candidates: dict
     timing_ms: dict[str, float]
+    moved_px: dict[str, float] | None = Field(
+        None,
+        description="How far each chosen point was moved onto the garment (image px); "
+        "null when no garment map was used (JSON candidates, mask baselines, no garment head)",
+    )
 
 
 class TrialCreate(Strict):

@@ -7,6 +7,8 @@ CPU-bound and runs in the thread pool so the event loop keeps serving.
 
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import Request
 from fastapi.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
@@ -98,6 +100,8 @@ async def detect(request: Request, image, crossings_only: bool = False):
         raise Problem(422, "Unusable image", str(exc), "unusable-image") from None
 
 
-async def detect_for_policy(request: Request, image, policy: str) -> tuple[dict, dict]:
+async def detect_for_policy(request: Request, image, policy: str) -> tuple[dict, dict, Any]:
+    """The candidates, the timing and the garment map (``sfem.garment``, or None) of an image."""
     result = await detect(request, image, crossings_only=policy == "sis-no-seams")
-    return {"segments": result.segments, "crossings": result.crossings}, dict(result.timing_ms)
+    candidates = {"segments": result.segments, "crossings": result.crossings}
+    return candidates, dict(result.timing_ms), result.garment

@@ -14,20 +14,20 @@ CenterNet decodes (no NMS).
 Garment map → gate (``gate_by_garment``): a model with a garment head keeps only the
 segments that lie mostly on the garment and the crossings on or next to it. The cell holds
 one garment, so the gate is the map's largest connected region (and any other at least
-``GATE_MIN_PART`` of its size: a sleeve cut off by a fold), widened by
+``garment.GATE_MIN_PART`` of its size: a sleeve cut off by a fold), widened by
 ``GATE_DILATION_CELLS``, since crossings sit on the garment's outline.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.ndimage import label, maximum_filter
+from scipy.ndimage import maximum_filter
 
+from service.sfem.garment import garment_regions
 from service.sfem.geometry import SegmentLabel, simplify_polyline
 
 GATE_DILATION_CELLS = 2  # 8 px at stride 4: crossings lie on the outline, seams along it
 GATE_ON_FRACTION = 0.5  # share of a segment's points that must lie on the garment
-GATE_MIN_PART = 0.2  # a region other than the largest is kept from this share of its size
 
 # 8-neighbourhood offsets (dy, dx)
 _STEPS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
@@ -188,15 +188,12 @@ def decode_crossings(
 
 
 def garment_gate_map(garment_logits: np.ndarray, threshold: float) -> np.ndarray:
-    """(h, w) bool: the garment map (1, h, w) or (h, w) above ``threshold``, widened."""
-    prob = sigmoid(np.asarray(garment_logits).reshape(np.asarray(garment_logits).shape[-2:]))
-    regions, count = label(prob >= threshold, structure=np.ones((3, 3)))
-    if count > 1:
-        sizes = np.bincount(regions.ravel())[1:]
-        keep = np.flatnonzero(sizes >= GATE_MIN_PART * sizes.max()) + 1
-        regions = np.where(np.isin(regions, keep), regions, 0)
+    """(h, w) bool: the garment regions (``garment.garment_regions``) of the map (1, h, w)
+    or (h, w) above ``threshold``, widened by ``GATE_DILATION_CELLS``."""
+    logits = np.asarray(garment_logits)
+    regions = garment_regions(sigmoid(logits.reshape(logits.shape[-2:])), threshold)
     size = 2 * GATE_DILATION_CELLS + 1
-    return maximum_filter((regions > 0).astype(np.uint8), size=size, mode="nearest") > 0
+    return maximum_filter(regions.astype(np.uint8), size=size, mode="nearest") > 0
 
 
 def gate_by_garment(

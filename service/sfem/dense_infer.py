@@ -25,6 +25,7 @@ from service.sfem.dense_decode import (
     gate_by_garment,
     sigmoid,
 )
+from service.sfem.garment import GarmentMap, garment_regions
 from service.sfem.geometry import SegmentLabel, segment_to_box
 from service.sfem.inference import (
     Backend,
@@ -54,16 +55,25 @@ class DenseOutput:
     gate: np.ndarray | None = None  # (h, w) bool: on (or next to) the garment; None: no head
     stride: int = 4
     garment_prob: np.ndarray | None = None  # (h, w) the garment head's probabilities
+    garment_threshold: float = 0.5
+
+    def _on_grid(self, mask: np.ndarray) -> GarmentMap:
+        box = self.letterbox
+        side = mask.shape[1] * self.stride  # the square model input
+        width = round((side - 2 * box.pad_x) / box.scale)
+        height = round((side - 2 * box.pad_y) / box.scale)
+        return GarmentMap(mask, box.scale, box.pad_x, box.pad_y, self.stride, width, height)
+
+    @property
+    def garment(self) -> GarmentMap | None:
+        """The garment regions (not widened) in the image's pixels; None without a head."""
+        if self.garment_prob is None:
+            return None
+        return self._on_grid(garment_regions(self.garment_prob, self.garment_threshold))
 
     def on_garment(self, x: float, y: float) -> bool:
         """Whether the original-image point (x, y) lies on the gate (always, without one)."""
-        if self.gate is None:
-            return True
-        box = self.letterbox
-        h, w = self.gate.shape
-        cx = int(np.clip(round((x * box.scale + box.pad_x) / self.stride - 0.5), 0, w - 1))
-        cy = int(np.clip(round((y * box.scale + box.pad_y) / self.stride - 0.5), 0, h - 1))
-        return bool(self.gate[cy, cx])
+        return True if self.gate is None else self._on_grid(self.gate).contains(x, y)
 
 
 class DenseDetector:
@@ -199,6 +209,7 @@ class DenseDetector:
             gate,
             self.card.config.stride,
             sigmoid(garment[0]) if garment is not None else None,
+            self.card.garment_threshold,
         )
 
 

@@ -310,6 +310,7 @@ class SeamResult:
     crossings: list[dict[str, Any]]
     seam_map: np.ndarray
     timing_ms: dict[str, float] = field(default_factory=dict)
+    garment: Any = None  # a GarmentMap (``garment.py``) when the SLE has a garment head
 
 
 class SeamPipeline:
@@ -389,11 +390,13 @@ class SeamPipeline:
         sle, scd1_model = self.models["sle"], self.models["scd1"]
         shared = None
         on_garment = None  # a dense SLE with a garment head: its gate, for SCD2's crossings too
+        garment = None
         if hasattr(sle, "analyse"):
             # A dense SLE: one pass gives the seams and, when SCD1 shares it, its crossings.
             out = timed("sle", sle.analyse, image_rgb)
             found = out.segments
             on_garment = out.on_garment if out.gate is not None else None
+            garment = out.garment
             if scd1_model is sle:
                 shared = out.crossings
         else:
@@ -425,4 +428,4 @@ class SeamPipeline:
             ]
         )
         timing["total"] = sum(timing.values())
-        return SeamResult(segments, crossings, seam_map, timing)
+        return SeamResult(segments, crossings, seam_map, timing, garment)

@@ -12,7 +12,8 @@ from fastapi.testclient import TestClient
 from PIL import Image
 
 from service.api.app import create_app
-from service.settings import SHIPPED_MODELS_DIR, Settings
+from service.resources import models_dir
+from service.settings import Settings
 from service.sfem.dense import DenseModelCard
 from service.sfem.dense_infer import DenseDetector
 from service.sfem.inference import SeamPipeline
@@ -37,7 +38,7 @@ def shipped_env(monkeypatch):
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_every_shipped_file_matches_its_card(name):
-    folder = SHIPPED_MODELS_DIR / name
+    folder = models_dir() / name
     card = DenseModelCard.load(folder)
     assert set(card.files_sha256) == {card.onnx_file, card.checkpoint_file}
     for file, digest in card.files_sha256.items():
@@ -52,7 +53,7 @@ def test_the_defaults_load_the_shipped_models_sharing_one_network(shipped_env, t
     settings = Settings(data_dir=tmp_path)
     pipeline = SeamPipeline.from_settings(settings)
     sle, scd1, scd2 = (pipeline.models[k] for k in ("sle", "scd1", "scd2"))
-    assert isinstance(sle, DenseDetector) and sle.folder == SHIPPED_MODELS_DIR / "sle_scd1"
+    assert isinstance(sle, DenseDetector) and sle.folder == models_dir() / "sle_scd1"
     assert scd1 is sle  # one forward pass serves the SLE and SCD1 heads
     assert isinstance(scd2, DenseDetector) and scd2.task == "scd2"
 
@@ -80,3 +81,8 @@ def test_one_image_through_the_whole_pipeline(shipped_env, tmp_path, image_path)
         for point in (pair["left"], pair["right"]):
             assert 0 <= point["x"] < w and 0 <= point["y"] < h
         assert pair["left"] != pair["right"]
+        # Both points were placed on the cloth: the garment map would not move them again.
+        assert set(pair["moved_px"]) == {"left", "right"}
+        garment = SeamPipeline.from_settings(Settings(data_dir=tmp_path)).detect(image).garment
+        for point in (pair["left"], pair["right"]):
+            assert garment.place(point["x"], point["y"])[2] == 0.0

@@ -129,6 +129,7 @@ async def grasp(request: Request) -> GraspResponse:
         candidates = body.candidates.model_dump()
         policy, seed = body.policy, body.seed
         timing: dict[str, float] = {}
+        garment = None  # no image: the points are the candidates' own
         if policy in MASK_POLICIES:
             raise Problem(
                 422,
@@ -165,7 +166,7 @@ async def grasp(request: Request) -> GraspResponse:
             request.app.state.metrics.grasps.labels(policy).inc()
             timing["total"] = (time.perf_counter() - start) * 1000.0
             return GraspResponse(**fields, candidates={}, timing_ms=timing)
-        candidates, timing = await detect_for_policy(request, image, policy)
+        candidates, timing, garment = await detect_for_policy(request, image, policy)
     else:
         raise Problem(
             415,
@@ -177,9 +178,23 @@ async def grasp(request: Request) -> GraspResponse:
     fields, decision_timing = await in_session(
         request, lambda session: decide(session, policy, candidates, seed, attribution)
     )
+    if garment is not None:
+        fields["moved_px"] = place_on_garment(fields, garment)
     request.app.state.metrics.grasps.labels(policy).inc()
     timing = {**timing, **decision_timing, "total": (time.perf_counter() - start) * 1000.0}
     return GraspResponse(**fields, candidates=candidates, timing_ms=timing)
+
+
+def place_on_garment(fields: dict, garment) -> dict[str, float]:
+    """Move the chosen points onto the cloth (``GarmentMap.place``), left still the one with
+    the smaller x; returns how far each point moved, in image pixels."""
+    placed = []
+    for side in ("left", "right"):
+        x, y, moved = garment.place(fields[side].x, fields[side].y)
+        placed.append((Point(x=x, y=y), moved))
+    placed.sort(key=lambda p: p[0].x)
+    (fields["left"], left_moved), (fields["right"], right_moved) = placed
+    return {"left": round(left_moved, 2), "right": round(right_moved, 2)}
 
 
 def _int_or_none(value: str | None) -> int | None:

@@ -1,0 +1,91 @@
+"""Where the cloth is: the garment head's map, and grasp points placed on it.
+
+The SLE's garment head (``dense.py``) gives the probability of garment on the output grid.
+``garment_regions`` keeps its largest region and any region at least ``GATE_MIN_PART`` of
+that size (a sleeve cut off by a fold); the gate of ``dense_decode`` widens that by two
+cells, because crossings sit on the outline. A gripper, though, must close on cloth, not
+on the table next to its edge: :meth:`GarmentMap.place` moves a chosen grasp point that
+lies off the garment, or within one cell of its edge, to the nearest grid cell with at
+least ``PLACE_INSET_CELLS`` of garment around it. The distance moved is reported with the
+pair (``/v1/grasp``'s ``moved_px``), so a client can tell a detection used as it was from
+one that had to be moved.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import distance_transform_edt, label
+
+GATE_MIN_PART = 0.2  # a region other than the largest is kept from this share of its size
+PLACE_INSET_CELLS = 2.0  # a placed point has cloth at least this far around it (grid cells)
+
+
+def garment_regions(prob: np.ndarray, threshold: float) -> np.ndarray:
+    """(h, w) bool: the map above ``threshold``, its largest region and those near its size."""
+    regions, count = label(np.asarray(prob) >= threshold, structure=np.ones((3, 3)))
+    if count > 1:
+        sizes = np.bincount(regions.ravel())[1:]
+        keep = np.flatnonzero(sizes >= GATE_MIN_PART * sizes.max()) + 1
+        regions = np.where(np.isin(regions, keep), regions, 0)
+    return regions > 0
+
+
+@dataclass(frozen=True)
+class GarmentMap:
+    """The garment regions on the output grid, and the mapping to the image's pixels.
+
+    An image point (x, y) is at input pixel (x·scale + pad_x, y·scale + pad_y) of the
+    letterboxed model input, and in grid cell (input / stride − ½), rounded.
+    """
+
+    mask: np.ndarray  # (h, w) bool, garment_regions of the head's map
+    scale: float
+    pad_x: float
+    pad_y: float
+    stride: int
+    width: int  # the image's size in pixels
+    height: int
+
+    def cell_of(self, x: float, y: float) -> tuple[int, int]:
+        """The grid cell (row, column) of image point (x, y), clipped to the grid."""
+        h, w = self.mask.shape
+        cx = round((x * self.scale + self.pad_x) / self.stride - 0.5)
+        cy = round((y * self.scale + self.pad_y) / self.stride - 0.5)
+        return int(np.clip(cy, 0, h - 1)), int(np.clip(cx, 0, w - 1))
+
+    def point_of(self, row, col):
+        """The image point at the centre of grid cell (row, col) (ints or arrays)."""
+        x = ((np.asarray(col) + 0.5) * self.stride - self.pad_x) / self.scale
+        y = ((np.asarray(row) + 0.5) * self.stride - self.pad_y) / self.scale
+        return (float(x), float(y)) if np.ndim(x) == 0 and np.ndim(y) == 0 else (x, y)
+
+    def contains(self, x: float, y: float) -> bool:
+        return bool(self.mask[self.cell_of(x, y)])
+
+    def place(self, x: float, y: float) -> tuple[float, float, float]:
+        """(x', y', moved): the point itself when it has cloth around it, else the centre of
+        the nearest cell that has (at least ``PLACE_INSET_CELLS``; any garment cell on a
+        garment too thin for that). An empty map leaves the point as it is (moved 0)."""
+        if not self.mask.any():
+            return float(x), float(y), 0.0
+        h, w = self.mask.shape
+        xs, _ = self.point_of(0, np.arange(w))
+        _, ys = self.point_of(np.arange(h), 0)
+        in_image = ((ys >= 0) & (ys <= self.height - 1))[:, None] & (
+            (xs >= 0) & (xs <= self.width - 1)
+        )[None, :]
+        inside = distance_transform_edt(self.mask)
+        target = (inside >= PLACE_INSET_CELLS) & in_image
+        if not target.any():
+            target = self.mask & in_image
+        if not target.any():
+            return float(x), float(y), 0.0
+        row, col = self.cell_of(x, y)
+        if target[row, col]:
+            return float(x), float(y), 0.0
+        # The nearest target cell: the distance transform of its complement, with indices.
+        _, (rows, cols) = distance_transform_edt(~target, return_indices=True)
+        nx, ny = self.point_of(int(rows[row, col]), int(cols[row, col]))
+        return nx, ny, float(np.hypot(nx - x, ny - y))

@@ -1,0 +1,84 @@
+"""Grasp points placed on the cloth: ``service.sfem.garment``."""
+
+import numpy as np
+import pytest
+from scipy.ndimage import distance_transform_edt
+
+from service.sfem.garment import PLACE_INSET_CELLS, GarmentMap, garment_regions
+
+
+def _map(mask: np.ndarray, scale: float = 0.5, pad=(0.0, 0.0), stride: int = 4) -> GarmentMap:
+    h, w = mask.shape
+    width = round((w * stride - 2 * pad[0]) / scale)
+    height = round((h * stride - 2 * pad[1]) / scale)
+    return GarmentMap(mask, scale, pad[0], pad[1], stride, width, height)
+
+
+def _square(size=32, lo=8, hi=24) -> np.ndarray:
+    mask = np.zeros((size, size), bool)
+    mask[lo:hi, lo:hi] = True
+    return mask
+
+
+def test_a_point_deep_on_the_cloth_stays_where_it_is():
+    garment = _map(_square())
+    x, y = garment.point_of(16, 16)
+    assert garment.place(x + 1.3, y - 0.7) == (x + 1.3, y - 0.7, 0.0)
+
+
+def test_a_point_off_the_cloth_moves_to_the_nearest_cell_with_cloth_around_it():
+    mask = _square()
+    garment = _map(mask)
+    inside = distance_transform_edt(mask)
+    x0, y0 = garment.point_of(16, 2)  # six cells left of the garment, level with its middle
+    x, y, moved = garment.place(x0, y0)
+    row, col = garment.cell_of(x, y)
+    assert inside[row, col] >= PLACE_INSET_CELLS
+    assert row == 16 and col == 9  # straight across, one cell in from the edge
+    assert moved == pytest.approx(np.hypot(x - x0, y - y0))
+    assert moved == pytest.approx(7 * 4 / 0.5)  # seven cells of 8 image px
+
+
+def test_a_point_on_the_edge_moves_in_by_a_cell():
+    garment = _map(_square())
+    x0, y0 = garment.point_of(8, 16)  # on the top row of the garment
+    x, y, moved = garment.place(x0, y0)
+    assert garment.cell_of(x, y) == (9, 16) and moved == pytest.approx(8.0)
+
+
+def test_a_garment_too_thin_for_the_inset_still_gets_the_point():
+    mask = np.zeros((20, 20), bool)
+    mask[10, 3:17] = True  # one cell wide: no cell has two cells of cloth around it
+    garment = _map(mask)
+    x, y, moved = garment.place(*garment.point_of(2, 10))
+    assert garment.contains(x, y) and moved > 0
+
+
+def test_an_empty_map_leaves_the_point_alone():
+    garment = _map(np.zeros((16, 16), bool))
+    assert garment.place(10.0, 12.0) == (10.0, 12.0, 0.0)
+
+
+def test_the_point_never_lands_in_the_letterbox_padding():
+    mask = np.zeros((32, 32), bool)
+    mask[:4, 10:20] = True  # garment probability in the grey band above the image
+    mask[4:6, 10:20] = True  # and a thin strip on the image itself
+    garment = _map(mask, pad=(0.0, 16.0))  # 16 input px = 4 rows of padding top and bottom
+    x, y, _ = garment.place(*garment.point_of(20, 15))
+    assert 0 <= y <= garment.height - 1 and 0 <= x <= garment.width - 1
+    assert garment.cell_of(x, y)[0] >= 4
+
+
+def test_cells_and_points_round_trip_through_the_letterbox():
+    garment = _map(_square(), scale=0.8, pad=(3.0, 11.0))
+    for row, col in ((0, 0), (8, 20), (31, 31)):
+        assert garment.cell_of(*garment.point_of(row, col)) == (row, col)
+
+
+def test_regions_keep_the_largest_and_those_near_its_size():
+    prob = np.zeros((40, 40))
+    prob[5:25, 5:25] = 0.9  # the garment, 400 cells
+    prob[30:39, 30:39] = 0.9  # a sleeve apart from it, 81 cells: a fifth of 400 or more
+    prob[2:4, 35:38] = 0.9  # a speck, 6 cells
+    regions = garment_regions(prob, 0.5)
+    assert regions[10, 10] and regions[34, 34] and not regions[3, 36]
