@@ -20,6 +20,8 @@ one garment, so the gate is the map's largest connected region (and any other at
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.ndimage import maximum_filter
 
@@ -220,3 +222,68 @@ def gate_by_garment(
     if len(rows):
         rows = rows[on(rows[:, 2], rows[:, 3])]
     return kept, rows
+
+
+@dataclass(frozen=True)
+class Decoding:
+    """What decoding needs of a model's card (``dense.DenseModelCard``)."""
+
+    seam_types: tuple[str, ...]
+    stride: int
+    seam_threshold: float
+    crossing_threshold: float
+    max_deviation_px: float
+    min_segment_px: float
+    crossing_box_px: float
+    garment_threshold: float
+
+    @classmethod
+    def of(cls, card) -> Decoding:
+        return cls(
+            tuple(card.seam_types),
+            card.config.stride,
+            card.seam_threshold,
+            card.crossing_threshold,
+            card.max_deviation_px,
+            card.min_segment_px,
+            card.crossing_box_px,
+            card.garment_threshold,
+        )
+
+
+def decode_maps(
+    seams: np.ndarray | None,
+    crossings: np.ndarray | None,
+    garment: np.ndarray | None,
+    decoding: Decoding,
+) -> tuple[list[tuple[SegmentLabel, float]], np.ndarray, np.ndarray | None]:
+    """One image's raw logits → segments, crossing rows (model-input pixels) and the gate.
+
+    ``seams`` (T, h, w), ``crossings`` (C, h, w) and ``garment`` (1, h, w) are the network's
+    logits; a head left out (None, or no channels) decodes to nothing. With a garment map
+    the segments and crossings are gated by it (``gate_by_garment``); the gate is returned,
+    None without one. The service, the validation and the threshold sweep all decode here.
+    """
+    d = decoding
+    segs = (
+        decode_seams(
+            sigmoid(seams),
+            list(d.seam_types),
+            d.stride,
+            d.seam_threshold,
+            d.max_deviation_px,
+            d.min_segment_px,
+        )
+        if seams is not None and len(seams)
+        else []
+    )
+    rows = (
+        decode_crossings(crossings, d.stride, d.crossing_threshold, d.crossing_box_px)
+        if crossings is not None and len(crossings)
+        else np.zeros((0, 6))
+    )
+    gate = None
+    if garment is not None:
+        gate = garment_gate_map(garment, d.garment_threshold)
+        segs, rows = gate_by_garment(segs, rows, gate, d.stride)
+    return segs, rows, gate

@@ -18,13 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from service.sfem.dense_decode import (
-    decode_crossings,
-    decode_seams,
-    garment_gate_map,
-    gate_by_garment,
-    sigmoid,
-)
+from service.sfem.dense_decode import Decoding, decode_maps, sigmoid
 from service.sfem.garment import GarmentMap, garment_regions
 from service.sfem.geometry import SegmentLabel, segment_to_box
 from service.sfem.inference import (
@@ -155,31 +149,13 @@ class DenseDetector:
         self, seams: np.ndarray, crossings: np.ndarray, garment: np.ndarray | None = None
     ) -> tuple[list[tuple[SegmentLabel, float]], np.ndarray, np.ndarray | None]:
         """Segments and crossing rows in model-input pixels from the raw maps, gated by the
-        garment map when there is one; and the gate."""
-        card = self.card
-        stride = card.config.stride
-        segs = (
-            decode_seams(
-                sigmoid(seams),
-                card.seam_types,
-                stride,
-                card.seam_threshold,
-                card.max_deviation_px,
-                card.min_segment_px,
-            )
-            if self.has_seams
-            else []
+        garment map when there is one; and the gate (``dense_decode.decode_maps``)."""
+        return decode_maps(
+            seams if self.has_seams else None,
+            crossings if self.has_crossings else None,
+            garment,
+            Decoding.of(self.card),
         )
-        rows = (
-            decode_crossings(crossings, stride, card.crossing_threshold, card.crossing_box_px)
-            if self.has_crossings
-            else np.zeros((0, 6))
-        )
-        gate = None
-        if garment is not None:
-            gate = garment_gate_map(garment, card.garment_threshold)
-            segs, rows = gate_by_garment(segs, rows, gate, stride)
-        return segs, rows, gate
 
     def detect(self, image_rgb: np.ndarray) -> list[Detection]:
         """The crossing head's detections in the original image's pixels (an SCD's role)."""

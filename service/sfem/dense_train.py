@@ -27,6 +27,7 @@ import json
 import math
 import time
 import warnings
+from dataclasses import replace
 from pathlib import Path
 from typing import Literal
 
@@ -53,13 +54,7 @@ from service.sfem.dense import (
     dense_loss,
     parameter_count,
 )
-from service.sfem.dense_decode import (
-    decode_crossings,
-    decode_seams,
-    garment_gate_map,
-    gate_by_garment,
-    sigmoid,
-)
+from service.sfem.dense_decode import Decoding, decode_maps, sigmoid
 from service.sfem.evaluate import match_crossings, precision_recall, seam_line_iou
 from service.sfem.geometry import SegmentLabel, clip_segment, transform_segment
 from service.sfem.inference import warp_image
@@ -402,31 +397,16 @@ def validate(
                 config.imgsz,
                 Augmentation.none(),
             )
-            segs = (
-                decode_seams(
-                    sigmoid(seams[b].numpy()),
-                    SEAM_TYPES,
-                    config.stride,
-                    card.seam_threshold,
-                    card.max_deviation_px,
-                    card.min_segment_px,
-                )
-                if seams.shape[1]
-                else []
-            )
-            rows = decode_crossings(
-                crossings[b].numpy(), config.stride, card.crossing_threshold, card.crossing_box_px
-            )
-            if len(outputs) > 2:
-                logits = outputs[2][b].numpy()
+            garment = outputs[2][b].numpy() if len(outputs) > 2 else None
+            if garment is not None:
                 target = targets["garment"][b, 0].numpy() > 0.5
-                pred = sigmoid(logits[0]) >= 0.5
+                pred = sigmoid(garment[0]) >= 0.5
                 union = (pred | target).sum()
                 if union:
                     garment_ious.append(float((pred & target).sum() / union))
-                segs, rows = gate_by_garment(
-                    segs, rows, garment_gate_map(logits, card.garment_threshold), config.stride
-                )
+            segs, rows, _ = decode_maps(
+                seams[b].numpy(), crossings[b].numpy(), garment, Decoding.of(card)
+            )
             if seams.shape[1]:
                 predictions += len(segs)
                 gt = [
@@ -478,11 +458,7 @@ def tune_thresholds(
         image, _ = dataset[i]
         outputs = model(torch.from_numpy(image)[None])
         seams, crossings = outputs[0], outputs[1]
-        gate = (
-            garment_gate_map(outputs[2][0].numpy(), card.garment_threshold)
-            if len(outputs) > 2
-            else None
-        )
+        garment = outputs[2][0].numpy() if len(outputs) > 2 else None
         sample = dataset.samples[i]
         matrix = sample_geometry(
             np.random.default_rng(0), sample.width, sample.height, config.imgsz, Augmentation.none()
@@ -495,22 +471,15 @@ def tune_thresholds(
         gt_c = np.array(
             [[c[0], *(matrix @ np.array([c[1], c[2], 1.0]))[:2]] for c in sample.crossings]
         ).reshape(-1, 3)
-        cached.append((seams[0].numpy(), crossings[0].numpy(), gt, gt_c, gate))
+        cached.append((seams[0].numpy(), crossings[0].numpy(), gt, gt_c, garment))
     sweep: dict = {"seam": {}, "crossing": {}}
+    decoding = Decoding.of(card)
     if card.config.seam_types:
         for t in SEAM_THRESHOLDS:
             ious = []
-            for seams, _, gt, _, gate in cached:
-                segs = decode_seams(
-                    sigmoid(seams),
-                    SEAM_TYPES,
-                    config.stride,
-                    t,
-                    card.max_deviation_px,
-                    card.min_segment_px,
-                )
-                if gate is not None:
-                    segs, _ = gate_by_garment(segs, np.zeros((0, 6)), gate, config.stride)
+            at_t = replace(decoding, seam_threshold=t)
+            for seams, _, gt, _, garment in cached:
+                segs, _, _ = decode_maps(seams, None, garment, at_t)
                 iou = seam_line_iou([s for s, _ in segs], gt, config.imgsz, config.imgsz, thickness)
                 if iou is not None:
                     ious.append(iou)
@@ -518,10 +487,9 @@ def tune_thresholds(
         card.seam_threshold = float(max(SEAM_THRESHOLDS, key=lambda t: sweep["seam"][str(t)]))
     for t in CROSSING_THRESHOLDS:
         counts = np.zeros(3, dtype=int)
-        for _, crossings, _, gt_c, gate in cached:
-            rows = decode_crossings(crossings, config.stride, t, card.crossing_box_px)
-            if gate is not None:
-                _, rows = gate_by_garment([], rows, gate, config.stride)
+        at_t = replace(decoding, crossing_threshold=t)
+        for _, crossings, _, gt_c, garment in cached:
+            _, rows, _ = decode_maps(None, crossings, garment, at_t)
             counts += match_crossings(rows[:, :4], gt_c, thickness)
         precision, recall = precision_recall(*counts.tolist())
         sweep["crossing"][str(t)] = val_score(None, precision, recall, "scd2")
