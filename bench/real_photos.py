@@ -143,9 +143,19 @@ def main() -> None:
         "--out", type=Path, default=REPO / "docs/images/real-grasp-contact-sheet.png"
     )
     parser.add_argument("--json", action="store_true", help="print the per-photo results as JSON")
+    parser.add_argument(
+        "--sle", type=Path, default=None, help="an SLE+SCD1 model folder (default: the shipped one)"
+    )
+    parser.add_argument(
+        "--scd2", type=Path, default=None, help="an SCD2 model folder (default: the shipped one)"
+    )
     args = parser.parse_args()
     for name in ("SIS_SLE_MODEL", "SIS_SCD1_MODEL", "SIS_SCD2_MODEL"):
-        os.environ.pop(name, None)  # the shipped defaults
+        os.environ.pop(name, None)  # the shipped defaults, unless a folder is given
+    if args.sle is not None:
+        os.environ["SIS_SLE_MODEL"] = os.environ["SIS_SCD1_MODEL"] = str(args.sle.resolve())
+    if args.scd2 is not None:
+        os.environ["SIS_SCD2_MODEL"] = str(args.scd2.resolve())
 
     from fastapi.testclient import TestClient
 
