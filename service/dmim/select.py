@@ -13,6 +13,14 @@ decision-matrix types. Selection:
    candidate pair"); among equally distant pairs, the one found first in candidate order.
 4. ``left`` is the point with the smaller x (then the smaller y).
 
+A pair closer than ``MIN_PAIR_SEPARATION_PX`` is not a candidate pair: the two arms
+cannot grasp that close together (the cell refuses tool points under 80 mm apart), and two
+detections that close are one seam feature seen twice (two boxes of one crossing that
+survived the merge). Every policy keeps to it: a CSST whose candidates hold no pair that
+far apart is passed over for the next CSST in the ranking, so step 3's most distant pair
+is always at least that far apart; the random baseline draws among such pairs only. With
+no such pair anywhere the answer is ``NoCandidatePair``, as with too few candidates.
+
 ``sis-ucb`` (an exploring variant, beyond the paper) replaces step 2's u_kl by an upper
 confidence bound, u_kl + c·sqrt(ln N / M_kl), with N the counted trials of the present
 CSSTs together and ``c = UCB_C``: a present CSST with no counted trial comes first (in the
@@ -33,6 +41,12 @@ import numpy as np
 
 from service.dmim.matrix import MatrixEntry
 from service.dmim.types import CROSSING_TYPES, DM_INDEX, DM_TYPES, Csst, all_cssts, dm_type
+
+MIN_PAIR_SEPARATION_PX = 64.0
+"""The closest two grasp points of a pair may be, in image pixels. The cell's arms keep
+80 mm apart (``robot_client.safety.SafetyLimits.min_separation_m``); on the simulated
+cell's 640 px camera a table millimetre is 0.42 to 0.63 px (far to near edge), so 64 px is
+at least 100 mm anywhere on its table: the 80 mm and room for the approach."""
 
 UCB_C = 0.2
 """The exploration weight of ``sis-ucb``: u_kl is a mean ncov (0..1), so a CSST tried once
@@ -117,36 +131,79 @@ def rank_cssts(
     ]
 
 
+def _check_separation(min_separation_px: float) -> float:
+    value = float(min_separation_px)
+    if not (np.isfinite(value) and value >= 0):
+        raise ValueError(
+            f"the minimum pair separation must be a finite number of pixels >= 0, got {min_separation_px!r}"
+        )
+    return value
+
+
 def most_distant_pair(
-    a: list[Candidate], b: list[Candidate], same: bool
-) -> tuple[Candidate, Candidate]:
+    a: list[Candidate], b: list[Candidate], same: bool, min_separation_px: float = 0.0
+) -> tuple[Candidate, Candidate] | None:
+    """The most distant pair with one point from ``a`` and one from ``b``; None when no
+    pair is at least ``min_separation_px`` apart (or there is no pair)."""
+    min_separation_px = _check_separation(min_separation_px)
+    if not a or not b:
+        return None
     pa = np.array([[c.x, c.y] for c in a])
     pb = np.array([[c.x, c.y] for c in b])
     d2 = ((pa[:, None, :] - pb[None, :, :]) ** 2).sum(axis=2)
     if same:
         d2 = np.triu(d2, k=1) + np.tril(np.full_like(d2, -1.0))  # each unordered pair once
     i, j = np.unravel_index(int(np.argmax(d2)), d2.shape)  # argmax: first maximum in order
+    if d2[i, j] < 0 or d2[i, j] < min_separation_px**2:
+        return None
     return a[i], b[j]
+
+
+def _no_pair(candidates: list[Candidate], too_close: bool, min_separation_px: float) -> str:
+    """Why no pair: too few candidates, or (``too_close``) every pair closer than the minimum."""
+    if not too_close:
+        return (
+            f"no candidate pair: {len(candidates)} candidate(s), need two (two of one type "
+            "for a same-type pair)"
+        )
+    return (
+        f"no candidate pair: {len(candidates)} candidate(s), but no pair of them is "
+        f"{min_separation_px:g} px apart (the closest two grasp points may be)"
+    )
+
+
+def _first_separated(
+    ranked: list[tuple[Csst, float | None, int]],
+    candidates: list[Candidate],
+    min_separation_px: float,
+) -> Selection:
+    """The first CSST of ``ranked`` with a pair far enough apart, and its most distant pair."""
+    for csst, score, trials in ranked:
+        group_k = [c for c in candidates if c.dm_type == csst[0]]
+        group_l = [c for c in candidates if c.dm_type == csst[1]]
+        pair = most_distant_pair(group_k, group_l, csst[0] == csst[1], min_separation_px)
+        if pair is not None:
+            left, right = order_left_right(*pair)
+            return Selection(left, right, csst, score, trials)
+    raise NoCandidatePair(_no_pair(candidates, True, min_separation_px))
 
 
 def order_left_right(p: Candidate, q: Candidate) -> tuple[Candidate, Candidate]:
     return (p, q) if (p.x, p.y) <= (q.x, q.y) else (q, p)
 
 
-def select_pair(candidates: list[Candidate], matrix: list[MatrixEntry]) -> Selection:
-    """The SIS choice: best-scored present CSST, then its most distant pair."""
+def select_pair(
+    candidates: list[Candidate],
+    matrix: list[MatrixEntry],
+    min_separation_px: float = MIN_PAIR_SEPARATION_PX,
+) -> Selection:
+    """The SIS choice: best-scored present CSST, then its most distant pair (a CSST with
+    no pair ``min_separation_px`` apart is passed over for the next)."""
+    min_separation_px = _check_separation(min_separation_px)
     present = present_cssts(candidates)
     if not present:
-        raise NoCandidatePair(
-            f"no candidate pair: {len(candidates)} candidate(s), need two (two of one type "
-            "for a same-type pair)"
-        )
-    csst, score, trials = rank_cssts(present, matrix)[0]
-    group_k = [c for c in candidates if c.dm_type == csst[0]]
-    group_l = [c for c in candidates if c.dm_type == csst[1]]
-    p, q = most_distant_pair(group_k, group_l, same=csst[0] == csst[1])
-    left, right = order_left_right(p, q)
-    return Selection(left, right, csst, score, trials)
+        raise NoCandidatePair(_no_pair(candidates, False, min_separation_px))
+    return _first_separated(rank_cssts(present, matrix), candidates, min_separation_px)
 
 
 def ucb_ranked(
@@ -171,31 +228,39 @@ def ucb_ranked(
 
 
 def select_ucb(
-    candidates: list[Candidate], matrix: list[MatrixEntry], c: float = UCB_C
+    candidates: list[Candidate],
+    matrix: list[MatrixEntry],
+    c: float = UCB_C,
+    min_separation_px: float = MIN_PAIR_SEPARATION_PX,
 ) -> Selection:
-    """The ``sis-ucb`` choice: the present CSST of highest bound, then its most distant pair."""
+    """The ``sis-ucb`` choice: the present CSST of highest bound, then its most distant pair
+    (a CSST with no pair ``min_separation_px`` apart is passed over for the next)."""
+    min_separation_px = _check_separation(min_separation_px)
     present = present_cssts(candidates)
     if not present:
-        raise NoCandidatePair(
-            f"no candidate pair: {len(candidates)} candidate(s), need two (two of one type "
-            "for a same-type pair)"
-        )
-    csst, _, score, trials = ucb_ranked(present, matrix, c)[0]
-    group_k = [x for x in candidates if x.dm_type == csst[0]]
-    group_l = [x for x in candidates if x.dm_type == csst[1]]
-    p, q = most_distant_pair(group_k, group_l, same=csst[0] == csst[1])
-    left, right = order_left_right(p, q)
-    return Selection(left, right, csst, score, trials)
+        raise NoCandidatePair(_no_pair(candidates, False, min_separation_px))
+    ranked = [(csst, score, trials) for csst, _, score, trials in ucb_ranked(present, matrix, c)]
+    return _first_separated(ranked, candidates, min_separation_px)
 
 
 def select_random(
-    candidates: list[Candidate], matrix: list[MatrixEntry], rng: np.random.Generator
+    candidates: list[Candidate],
+    matrix: list[MatrixEntry],
+    rng: np.random.Generator,
+    min_separation_px: float = MIN_PAIR_SEPARATION_PX,
 ) -> Selection:
-    """The baseline: a uniformly random pair of distinct candidates."""
+    """The baseline: a uniformly random pair of distinct candidates, among the pairs at
+    least ``min_separation_px`` apart."""
+    min_separation_px = _check_separation(min_separation_px)
     if len(candidates) < 2:
         raise NoCandidatePair(f"no candidate pair: {len(candidates)} candidate(s), need two")
-    i, j = rng.choice(len(candidates), size=2, replace=False)
-    p, q = candidates[int(i)], candidates[int(j)]
+    points = np.array([[c.x, c.y] for c in candidates])
+    d2 = ((points[:, None, :] - points[None, :, :]) ** 2).sum(axis=2)
+    rows, cols = np.nonzero(np.triu(d2 >= min_separation_px**2, k=1))
+    if not len(rows):
+        raise NoCandidatePair(_no_pair(candidates, True, min_separation_px))
+    pick = int(rng.integers(len(rows)))
+    p, q = candidates[int(rows[pick])], candidates[int(cols[pick])]
     k, l = sorted((p.dm_type, q.dm_type), key=DM_INDEX.__getitem__)
     entry = next((e for e in matrix if e.csst == (k, l)), None)
     left, right = order_left_right(p, q)

@@ -7,6 +7,7 @@ import pytest
 
 from service.dmim.matrix import MatrixEntry
 from service.dmim.select import (
+    MIN_PAIR_SEPARATION_PX,
     Candidate,
     NoCandidatePair,
     candidates_from,
@@ -14,6 +15,7 @@ from service.dmim.select import (
     present_cssts,
     select_pair,
     select_random,
+    select_ucb,
 )
 from service.dmim.types import UnknownTypeError, all_cssts, canonical_csst
 
@@ -58,9 +60,9 @@ def test_default_order_is_documented_and_complete():
 def test_ties_go_to_more_trials_then_default_order():
     cands = [
         c("shoulder", 0, 0),
-        c("shoulder", 10, 0),
-        c("bottom_hem", 0, 50),
-        c("bottom_hem", 10, 50),
+        c("shoulder", 100, 0),
+        c("bottom_hem", 0, 500),
+        c("bottom_hem", 100, 500),
     ]
     same = [
         MatrixEntry(("bottom_hem", "bottom_hem"), 0.7, 3),
@@ -86,7 +88,12 @@ def test_most_distant_pair_and_left_has_smaller_x():
 
 
 def test_equal_distances_pick_the_first_pair_in_candidate_order():
-    cands = [c("solid", 0, 0, 0), c("solid", 10, 0, 1), c("solid", 0, 10, 2), c("solid", 10, 10, 3)]
+    cands = [
+        c("solid", 0, 0, 0),
+        c("solid", 100, 0, 1),
+        c("solid", 0, 100, 2),
+        c("solid", 100, 100, 3),
+    ]
     s = select_pair(cands, [])
     assert {s.left.index, s.right.index} == {0, 3}
 
@@ -99,7 +106,7 @@ def test_cross_type_pair_is_one_of_each():
 
 
 def test_random_is_seeded_and_uses_distinct_candidates():
-    cands = [c("solid", i, i, i) for i in range(5)]
+    cands = [c("solid", 100 * i, 100 * i, i) for i in range(5)]
     a = select_random(cands, [], np.random.default_rng(1))
     b = select_random(cands, [], np.random.default_rng(1))
     assert (a.left, a.right) == (b.left, b.right) and a.left != a.right
@@ -113,3 +120,103 @@ def test_canonical_csst_is_unordered():
         == canonical_csst("shoulder", "inward")
         == ("shoulder", "dotted")
     )
+
+
+# --- the minimum pair separation --------------------------------------------------------
+
+SELECTORS = {
+    "sis": lambda cands, matrix: select_pair(cands, matrix),
+    "sis-ucb": lambda cands, matrix: select_ucb(cands, matrix),
+    "random": lambda cands, matrix: select_random(cands, matrix, np.random.default_rng(7)),
+}
+
+
+def distance(s) -> float:
+    return float(np.hypot(s.left.x - s.right.x, s.left.y - s.right.y))
+
+
+@pytest.mark.parametrize("policy", SELECTORS)
+def test_no_policy_returns_a_pair_closer_than_the_minimum(policy):
+    rng = np.random.default_rng(11)
+    types = ["shoulder", "bottom_hem", "neck_point", "solid", "dotted", "neckline"]
+    matrix = [MatrixEntry(k, float(rng.uniform()), int(rng.integers(1, 5))) for k in all_cssts()]
+    answered = refused = 0
+    for _ in range(300):
+        n = int(rng.integers(2, 9))
+        # clustered candidates, as from one crumpled garment: many pairs too close
+        centre = rng.uniform(100, 540, 2)
+        xy = centre + rng.normal(0, 40, (n, 2))
+        cands = [c(str(rng.choice(types)), x, y, i) for i, (x, y) in enumerate(xy)]
+        try:
+            s = SELECTORS[policy](cands, matrix)
+        except NoCandidatePair as exc:
+            refused += 1
+            assert "px apart" in str(exc) or "need two" in str(exc)
+            continue
+        answered += 1
+        assert distance(s) >= MIN_PAIR_SEPARATION_PX
+    assert answered > 50 and refused > 0  # both cases were met
+
+
+def test_two_detections_of_one_shoulder_are_not_a_pair_the_next_csst_is_chosen():
+    # two boxes of one shoulder 40 px apart, a bottom hem far away; shoulder x shoulder
+    # scores best, but its only pair is too close: shoulder x bottom hem, the next one
+    cands = [c("shoulder", 300, 200, 0), c("shoulder", 330, 226, 1), c("bottom_hem", 320, 500, 2)]
+    matrix = [
+        MatrixEntry(("shoulder", "shoulder"), 0.9, 4),
+        MatrixEntry(("shoulder", "bottom_hem"), 0.6, 2),
+    ]
+    for select in (select_pair, select_ucb):
+        s = select(cands, matrix)
+        assert s.csst == ("shoulder", "bottom_hem")
+        assert distance(s) >= MIN_PAIR_SEPARATION_PX
+        assert {s.left.index, s.right.index} & {0, 1} and 2 in {s.left.index, s.right.index}
+    # the shoulder the farther from the hem is taken
+    s = select_pair(cands, matrix)
+    assert {s.left.index, s.right.index} == {0, 2}
+
+
+def test_the_most_distant_pair_of_the_csst_is_kept_when_far_enough():
+    cands = [c("shoulder", 100, 100, 0), c("shoulder", 130, 100, 1), c("shoulder", 400, 120, 2)]
+    s = select_pair(cands, [MatrixEntry(("shoulder", "shoulder"), 0.8, 3)])
+    assert s.csst == ("shoulder", "shoulder") and {s.left.index, s.right.index} == {0, 2}
+
+
+def test_the_minimum_is_exact_at_its_boundary():
+    at = [c("solid", 0, 0, 0), c("solid", MIN_PAIR_SEPARATION_PX, 0, 1)]
+    assert distance(select_pair(at, [])) == MIN_PAIR_SEPARATION_PX
+    under = [c("solid", 0, 0, 0), c("solid", MIN_PAIR_SEPARATION_PX - 0.5, 0, 1)]
+    with pytest.raises(NoCandidatePair, match="no pair of them is 64 px apart"):
+        select_pair(under, [])
+
+
+def test_random_draws_only_among_pairs_far_enough_apart():
+    # 0 and 1 are one feature seen twice; every draw pairs 2 with one of them
+    cands = [c("solid", 100, 100, 0), c("shoulder", 120, 110, 1), c("dotted", 500, 400, 2)]
+    seen = set()
+    for seed in range(40):
+        s = select_random(cands, [], np.random.default_rng(seed))
+        seen.add(frozenset((s.left.index, s.right.index)))
+    assert seen == {frozenset((0, 2)), frozenset((1, 2))}
+
+
+@pytest.mark.parametrize("policy", SELECTORS)
+def test_no_pair_far_enough_apart_is_no_candidate_pair(policy):
+    close = [c("shoulder", 200, 200, 0), c("shoulder", 220, 210, 1), c("solid", 210, 240, 2)]
+    with pytest.raises(NoCandidatePair, match=r"3 candidate\(s\), but no pair of them is 64 px"):
+        SELECTORS[policy](close, [])
+
+
+@pytest.mark.parametrize("policy", SELECTORS)
+def test_too_few_candidates_is_still_the_existing_error(policy):
+    with pytest.raises(NoCandidatePair, match=r"1 candidate\(s\), need two"):
+        SELECTORS[policy]([c("shoulder", 0, 0)], [])
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf")])
+def test_a_bad_minimum_is_refused(bad):
+    cands = [c("solid", 0, 0, 0), c("solid", 100, 0, 1)]
+    with pytest.raises(ValueError, match="minimum pair separation"):
+        select_pair(cands, [], min_separation_px=bad)
+    with pytest.raises(ValueError, match="minimum pair separation"):
+        select_random(cands, [], np.random.default_rng(0), min_separation_px=bad)

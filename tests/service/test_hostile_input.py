@@ -149,7 +149,7 @@ def test_bounds_on_paging_seeds_extra_and_candidates(client):
         assert_problem(client.get(f"/v1/trials?{query}"), 422)
     candidates = {
         "segments": [{"type": "solid", "x1": 0, "y1": 0, "x2": 10, "y2": 10}],
-        "crossings": [{"type": "shoulder", "x": 50, "y": 50}],
+        "crossings": [{"type": "shoulder", "x": 150, "y": 150}],
     }
     for seed in (-1, 2**64, 10**40):
         r = client.post(

@@ -23,6 +23,22 @@ def test_grasp_with_no_pair_is_a_422_problem(client):
         assert body["type"].endswith("/no-candidate-pair")
 
 
+def test_a_pair_closer_than_the_arms_can_grasp_is_no_candidate_pair(client):
+    # two detections of one shoulder, 40 px apart: not a pair for any policy
+    close = [{"type": "shoulder", "x": 300.0, "y": 200.0}, {"type": "shoulder", "x": 330, "y": 226}]
+    for policy in ("sis", "sis-init", "sis-no-seams", "sis-ucb", "random"):
+        body = {"candidates": {"crossings": close}, "policy": policy, "seed": 3}
+        r = client.post("/v1/grasp", json=body)
+        assert r.status_code == 422, r.text
+        assert r.json()["type"].endswith("/no-candidate-pair")
+        assert "px apart" in r.json()["detail"]
+    # with a bottom hem far away, the pair is one shoulder and the hem
+    far = [*close, {"type": "bottom_hem", "x": 320.0, "y": 500.0}]
+    r = client.post("/v1/grasp", json={"candidates": {"crossings": far}, "policy": "sis"})
+    assert r.status_code == 200, r.text
+    assert r.json()["csst"] == ["shoulder", "bottom_hem"]
+
+
 def test_a_no_candidates_step_is_kept_and_not_counted(client):
     run_trial(client, [0.5], policy="sis")
     before = client.get("/v1/decision-matrix").json()["entries"]
