@@ -6,8 +6,12 @@ down, release) and Randomize (Sec. V-A-2) on whatever devices it was built with:
 arms streamed by ``ThreadedExecutor``, or the simulated cell, whose world executes
 trajectories itself. Every trajectory passes ``check_plan`` and a start check before the
 executor sees it, and the wrist forces are checked before every controller cycle of it
-(the executor's guard), so that the arms stop within one cycle of the force limit. A
-primitive never raises: it answers a ``StepOutcome`` whose ``outcome`` is one of the
+(the executor's guard), so that the arms stop within one cycle of the force limit. The
+fling is planned from where the stretch ended; when its stroke or lay-down would leave a
+workspace (a garment grasped near the workspace's edge, or stretched across the fling
+direction), the stretched garment is first carried by the smallest horizontal shift that
+keeps the whole fling ``FlingParams.workspace_margin_m`` inside both workspaces, so the
+plan that reaches ``check_plan`` fits rather than being refused. A primitive never raises: it answers a ``StepOutcome`` whose ``outcome`` is one of the
 step outcomes of the service's API (``ok``, ``grasp_failure``, ``motion_failure``,
 ``release_failure``), so that the episode loop can record it.
 """
@@ -36,7 +40,14 @@ from robot_client.motion import (
     stretch_step,
 )
 from robot_client.params import PrimitiveParams
-from robot_client.safety import SafetyLimits, UnsafePlan, check_force, check_plan, check_start
+from robot_client.safety import (
+    SafetyLimits,
+    UnsafePlan,
+    check_force,
+    check_plan,
+    check_start,
+    workspace_shift,
+)
 from sis_contract.policies import CellOutcome
 
 log = logging.getLogger(__name__)
@@ -54,6 +65,7 @@ class StepOutcome:
     right_table: tuple[float, float, float] | None = None
     stretch_reason: str | None = None
     stretch_width_m: float | None = None
+    fling_shift_m: tuple[float, float] | None = None  # x, y shift before the fling, if any
 
     @property
     def ok(self) -> bool:
@@ -318,18 +330,19 @@ class Cell:
             self._phase("grasp_failure", "lift", self._still_holding)
             self._phase("motion_failure", "carry", self._carry_to_fling_start)
             stretch = self._phase("motion_failure", "stretch", self._stretch)
-            self._phase(
-                "motion_failure",
-                "fling",
-                lambda: self.move(plan_fling(*self._positions(), fling, self.dt)),
-            )
+            shift = self._phase("motion_failure", "fling", self._fling)
             self._phase("release_failure", "release", self._release_both)
             self._phase("motion_failure", "retreat", self._retreat_and_settle)
         except _PhaseFailure as failure:
             self._recover()
             return StepOutcome(failure.outcome, failure.detail, **points)
         return StepOutcome(
-            "ok", "", stretch_reason=stretch.reason, stretch_width_m=stretch.width, **points
+            "ok",
+            "",
+            stretch_reason=stretch.reason,
+            stretch_width_m=stretch.width,
+            fling_shift_m=(float(shift[0]), float(shift[1])) if np.any(shift) else None,
+            **points,
         )
 
     def randomize(self, grasp_px) -> StepOutcome:
@@ -456,6 +469,22 @@ class Cell:
             if decision.done:
                 return decision
             elapsed += self.dt
+
+    def _fling(self) -> np.ndarray:
+        """The fling from the stretched pose, shifted into the workspaces first if it must be.
+
+        Returns the horizontal shift applied (zero when the fling fits where it starts).
+        """
+        fling = self.params.fling
+        left, right = self._positions()
+        plan = plan_fling(left, right, fling, self.dt)
+        shift = workspace_shift(plan, self.limits, fling.workspace_margin_m)
+        if np.any(shift):
+            speed = self.approach.travel_speed_m_s
+            self.move(plan_move(left, right, left + shift, right + shift, speed, self.dt))
+            plan = plan_fling(*self._positions(), fling, self.dt)
+        self.move(plan)
+        return shift
 
     def _open(self, gripper: Gripper) -> None:
         gripper.release()

@@ -291,6 +291,9 @@ class EpisodeRunner:
                     "reason": outcome.stretch_reason,
                     "width_m": outcome.stretch_width_m,
                 }
+            if getattr(outcome, "fling_shift_m", None) is not None:
+                # the fling was shifted this far (x, y) to stay inside the workspaces
+                extra["fling_shift_m"] = outcome.fling_shift_m
             step = StepRecord(
                 index=index,
                 csst=decision.csst,

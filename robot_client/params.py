@@ -49,6 +49,12 @@ class FlingParams(BaseModel):
         "garment is laid out along the table rather than dropped onto its hem",
     )
     lay_down_height_m: float = Field(0.03, ge=0, description="Height at which the grippers release")
+    workspace_margin_m: float = Field(
+        0.02,
+        ge=0,
+        description="A fling that would pass this close to an arm's workspace edge (or beyond) "
+        "is shifted, garment held as stretched, until its whole path keeps this far inside",
+    )
     lay_down_duration_s: float = Field(
         1.1,
         gt=0,

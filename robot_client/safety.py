@@ -104,6 +104,36 @@ def check_plan(traj: DualArmTrajectory, limits: SafetyLimits) -> None:
             )
 
 
+def workspace_shift(
+    traj: DualArmTrajectory, limits: SafetyLimits, margin_m: float = 0.0
+) -> np.ndarray:
+    """The smallest horizontal shift (x, y; z stays 0) that puts ``traj`` inside the workspaces.
+
+    Every sample of both arms, moved by the shift, lies inside its arm's workspace box
+    shrunk by ``margin_m`` on x and y; a plan that is inside already gets a zero shift.
+    ``UnsafePlan`` when no shift can: the plan is wider or deeper than the boxes allow.
+    Heights are not shifted: a plan too high or too low stays for ``check_plan`` to refuse.
+    """
+    if not (np.isfinite(margin_m) and margin_m >= 0):
+        raise ValueError(
+            f"the workspace margin must be a finite number of metres >= 0, got {margin_m!r}"
+        )
+    shift = np.zeros(3)
+    for axis, name in ((0, "x"), (1, "y")):
+        lo, hi = -np.inf, np.inf
+        for path, box in ((traj.left, limits.left_workspace), (traj.right, limits.right_workspace)):
+            lo = max(lo, box.min[axis] + margin_m - float(path[:, axis].min()))
+            hi = min(hi, box.max[axis] - margin_m - float(path[:, axis].max()))
+        if lo > hi:
+            raise UnsafePlan(
+                f"the plan cannot be shifted into the workspaces along {name}: it would need "
+                f"{lo * 1000:.0f} mm one way and {hi * 1000:.0f} mm the other "
+                f"(margin {margin_m * 1000:.0f} mm)"
+            )
+        shift[axis] = min(max(0.0, lo), hi)
+    return shift
+
+
 def check_start(name: str, actual: np.ndarray, planned: np.ndarray, limits: SafetyLimits) -> None:
     """Refuse a plan that does not start where the arm is (its first cycle would jump)."""
     gap = float(np.linalg.norm(np.asarray(actual, float) - np.asarray(planned, float)))

@@ -24,6 +24,7 @@ from robot_client.safety import (
     WorkspaceBox,
     check_force,
     check_plan,
+    workspace_shift,
 )
 
 CYCLE = 0.008
@@ -399,6 +400,105 @@ def test_the_garment_is_carried_to_the_fling_start_before_the_stretch():
     middle = (left.path()[top] + right.path()[top]) / 2
     fling = FlingParams()
     np.testing.assert_allclose(middle[:2], [0.6, 0.25 + fling.fling_forward_m], atol=1e-9)
+
+
+# --- the fling stays inside the workspaces ---------------------------------------------
+
+
+def inside(path: np.ndarray, box: WorkspaceBox, margin: float = 0.0) -> bool:
+    lo, hi = np.array(box.min), np.array(box.max)
+    lo[:2] += margin
+    hi[:2] -= margin
+    return bool(np.all(path >= lo - 1e-9) and np.all(path <= hi + 1e-9))
+
+
+def test_a_fling_that_fits_is_not_shifted():
+    plan = plan_fling([0.3, 0.3, 0.8], [0.9, 0.3, 0.8], FlingParams(), CYCLE)
+    np.testing.assert_array_equal(workspace_shift(plan, LIMITS, 0.02), np.zeros(3))
+
+
+@pytest.mark.parametrize(
+    ("left", "right"),
+    [
+        ((0.3, 0.95, 0.8), (0.9, 0.95, 0.8)),  # grasped at the far edge: the stroke leaves
+        ((0.40, 0.30, 0.8), (1.0, 0.95, 0.8)),  # stretched across the fling direction
+        ((0.3, -0.10, 0.8), (0.9, -0.05, 0.8)),  # at the robot's edge: the lay-down leaves
+        ((0.6, 0.9, 0.8), (1.18, 1.1, 0.8)),  # right arm in its far corner
+    ],
+    ids=["far-edge", "diagonal", "near-edge", "far-corner"],
+)
+def test_a_fling_from_near_the_workspace_edge_is_shifted_inside(left, right):
+    fling = FlingParams()
+    plain = plan_fling(left, right, fling, CYCLE)
+    with pytest.raises(UnsafePlan, match="leaves its workspace"):
+        check_plan(plain, LIMITS)
+    shift = workspace_shift(plain, LIMITS, fling.workspace_margin_m)
+    assert shift[2] == 0.0
+    shifted = plan_fling(np.add(left, shift), np.add(right, shift), fling, CYCLE)
+    check_plan(shifted, LIMITS)
+    margin = fling.workspace_margin_m
+    assert inside(shifted.left, LIMITS.left_workspace, margin)
+    assert inside(shifted.right, LIMITS.right_workspace, margin)
+    # the smallest shift: the path touches the margin on the side it was pushed from
+    for axis in (0, 1):
+        if shift[axis] == 0:
+            continue
+        edges = []
+        for path, box in (
+            (shifted.left, LIMITS.left_workspace),
+            (shifted.right, LIMITS.right_workspace),
+        ):
+            if shift[axis] < 0:
+                edges.append(box.max[axis] - margin - path[:, axis].max())
+            else:
+                edges.append(path[:, axis].min() - box.min[axis] - margin)
+        assert min(edges) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_fling_inside_but_within_the_margin_of_an_edge_is_moved_off_it():
+    # the left arm 10 mm from its side edge (-0.2 m): inside, but inside the 20 mm margin
+    plan = plan_fling([-0.19, 0.3, 0.8], [0.5, 0.3, 0.8], FlingParams(), CYCLE)
+    check_plan(plan, LIMITS)
+    np.testing.assert_allclose(workspace_shift(plan, LIMITS, 0.02), [0.01, 0.0, 0.0], atol=1e-12)
+
+
+def test_a_fling_wider_than_the_workspaces_cannot_be_shifted():
+    limits = LIMITS.model_copy(
+        update={
+            "left_workspace": WorkspaceBox(min=(-0.2, 0.0, -0.01), max=(1.0, 0.6, 0.9)),
+            "right_workspace": WorkspaceBox(min=(0.0, 0.0, -0.01), max=(1.2, 0.6, 0.9)),
+        }
+    )
+    plan = plan_fling([0.3, 0.3, 0.8], [0.9, 0.3, 0.8], FlingParams(), CYCLE)  # 0.7 m deep
+    with pytest.raises(UnsafePlan, match="cannot be shifted into the workspaces along y"):
+        workspace_shift(plan, limits, 0.0)
+    with pytest.raises(ValueError, match="workspace margin"):
+        workspace_shift(plan, LIMITS, -0.01)
+
+
+def test_a_grasp_near_the_far_edge_flings_inside_the_workspace():
+    # grasped 1.0 m and 1.05 m out, no fling start: lifted there, the stroke would end
+    # 0.35 m further, 0.2 m past the arms' 1.2 m reach
+    cell, left, right = make_cell()
+    outcome = cell.grasp_and_fling((450, 1000), (750, 1050))
+    assert outcome.ok, outcome.detail
+    assert outcome.fling_shift_m is not None and outcome.fling_shift_m[1] < 0
+    assert inside(left.path(), LIMITS.left_workspace)
+    assert inside(right.path(), LIMITS.right_workspace)
+    top = int(np.argmax(right.path()[:, 2]))
+    fling = FlingParams()
+    assert right.path()[top, 2] == pytest.approx(fling.fling_height_m)
+    assert right.path()[:, 1].max() == pytest.approx(1.2 - fling.workspace_margin_m, abs=1e-6)
+    # every command is still one cycle from the last
+    for arm in (left, right):
+        steps = np.linalg.norm(np.diff(arm.path(), axis=0), axis=1)
+        assert steps.max() <= LIMITS.max_speed_m_s * CYCLE
+
+
+def test_a_fling_that_fits_runs_where_the_stretch_ended():
+    cell, _, _ = make_cell()
+    outcome = cell.grasp_and_fling((450, 400), (750, 420))
+    assert outcome.ok and outcome.fling_shift_m is None
 
 
 def test_the_executor_streams_both_arms_at_once():
