@@ -133,6 +133,9 @@ def run_trials(runner, policies: list[str], trials: int) -> list:
         runner.policy = policies[0]
         with logging_redirect_tqdm():
             return runner.run(trials)
+    # as EpisodeRunner.run does: the background first, so that the garment's goal mask,
+    # Randomize's garment masks and every ncov use the cell's empty table as reference
+    runner.ensure_background()
     runner.ensure_garment()
     results = []
     with logging_redirect_tqdm(), tqdm(range(trials), desc="trials", unit="trial") as bar:

@@ -21,9 +21,15 @@ class Runner:
         self.policy = None
         self.finals = iter(finals)
         self.ran, self.garment, self.delivered = [], 0, 0
+        self.setup = []
+
+    def ensure_background(self):
+        self.setup.append("background")
+        return True
 
     def ensure_garment(self):
         self.garment += 1
+        self.setup.append("garment")
 
     def run_trial(self):
         self.ran.append(self.policy)
@@ -42,6 +48,8 @@ def test_the_policies_take_turns_trial_by_trial():
     results = run_trials(runner, ["sis", "random"], 5)
     assert runner.ran == ["sis", "random", "sis", "random", "sis"]
     assert runner.garment == 1 and runner.delivered == 1
+    # the cell's empty table is posted before the garment is registered, as in one-policy runs
+    assert runner.setup == ["background", "garment"]
     summary = summarise(results)
     assert summary["trials"] == 5 and summary["skipped"] == 1
     assert summary["policies"]["sis"] == {
