@@ -53,7 +53,8 @@ class FlingParams(BaseModel):
         0.02,
         ge=0,
         description="A fling that would pass this close to an arm's workspace edge (or beyond) "
-        "is shifted, garment held as stretched, until its whole path keeps this far inside",
+        "is shifted, garment held as stretched, until its whole path keeps this far inside "
+        "(or is centred in the room there is, when that is less)",
     )
     lay_down_duration_s: float = Field(
         1.1,

@@ -109,9 +109,10 @@ def workspace_shift(
 ) -> np.ndarray:
     """The smallest horizontal shift (x, y; z stays 0) that puts ``traj`` inside the workspaces.
 
-    Every sample of both arms, moved by the shift, lies inside its arm's workspace box
-    shrunk by ``margin_m`` on x and y; a plan that is inside already gets a zero shift.
-    ``UnsafePlan`` when no shift can: the plan is wider or deeper than the boxes allow.
+    Every sample of both arms, moved by the shift, lies inside its arm's workspace box, and
+    ``margin_m`` inside it on x and y where the plan leaves room for that (a plan with less
+    room is centred in what there is); a plan that is that far inside already gets a zero
+    shift. ``UnsafePlan`` when no shift can: the plan is wider or deeper than the boxes.
     Heights are not shifted: a plan too high or too low stays for ``check_plan`` to refuse.
     """
     if not (np.isfinite(margin_m) and margin_m >= 0):
@@ -122,15 +123,15 @@ def workspace_shift(
     for axis, name in ((0, "x"), (1, "y")):
         lo, hi = -np.inf, np.inf
         for path, box in ((traj.left, limits.left_workspace), (traj.right, limits.right_workspace)):
-            lo = max(lo, box.min[axis] + margin_m - float(path[:, axis].min()))
-            hi = min(hi, box.max[axis] - margin_m - float(path[:, axis].max()))
+            lo = max(lo, box.min[axis] - float(path[:, axis].min()))
+            hi = min(hi, box.max[axis] - float(path[:, axis].max()))
         if lo > hi:
             raise UnsafePlan(
-                f"the plan cannot be shifted into the workspaces along {name}: it would need "
-                f"{lo * 1000:.0f} mm one way and {hi * 1000:.0f} mm the other "
-                f"(margin {margin_m * 1000:.0f} mm)"
+                f"the plan cannot be shifted into the workspaces along {name}: it is "
+                f"{(lo - hi) * 1000:.0f} mm deeper than they allow"
             )
-        shift[axis] = min(max(0.0, lo), hi)
+        margin = min(margin_m, (hi - lo) / 2)
+        shift[axis] = min(max(0.0, lo + margin), hi - margin)
     return shift
 
 

@@ -462,7 +462,20 @@ def test_a_fling_inside_but_within_the_margin_of_an_edge_is_moved_off_it():
     np.testing.assert_allclose(workspace_shift(plan, LIMITS, 0.02), [0.01, 0.0, 0.0], atol=1e-12)
 
 
-def test_a_fling_wider_than_the_workspaces_cannot_be_shifted():
+def test_a_fling_with_less_room_than_the_margin_is_centred_in_the_room_there_is():
+    # stretched along the fling direction, 0.78 m from back to front: with the stroke and
+    # the lay-down the fling is 1.48 m deep, the workspaces 1.5 m; 10 mm is left each side
+    left, right = (0.55, 0.73, 0.8), (0.6, -0.05, 0.8)
+    plan = plan_fling(left, right, FlingParams(), CYCLE)
+    shift = workspace_shift(plan, LIMITS, 0.02)
+    shifted = plan_fling(np.add(left, shift), np.add(right, shift), FlingParams(), CYCLE)
+    check_plan(shifted, LIMITS)
+    low = min(shifted.left[:, 1].min(), shifted.right[:, 1].min()) - LIMITS.left_workspace.min[1]
+    high = LIMITS.left_workspace.max[1] - max(shifted.left[:, 1].max(), shifted.right[:, 1].max())
+    assert low == pytest.approx(0.01, abs=1e-6) and high == pytest.approx(0.01, abs=1e-6)
+
+
+def test_a_fling_deeper_than_the_workspaces_cannot_be_shifted():
     limits = LIMITS.model_copy(
         update={
             "left_workspace": WorkspaceBox(min=(-0.2, 0.0, -0.01), max=(1.0, 0.6, 0.9)),
@@ -470,7 +483,9 @@ def test_a_fling_wider_than_the_workspaces_cannot_be_shifted():
         }
     )
     plan = plan_fling([0.3, 0.3, 0.8], [0.9, 0.3, 0.8], FlingParams(), CYCLE)  # 0.7 m deep
-    with pytest.raises(UnsafePlan, match="cannot be shifted into the workspaces along y"):
+    with pytest.raises(
+        UnsafePlan, match="cannot be shifted into the workspaces along y: it is 100 mm deeper"
+    ):
         workspace_shift(plan, limits, 0.0)
     with pytest.raises(ValueError, match="workspace margin"):
         workspace_shift(plan, LIMITS, -0.01)
