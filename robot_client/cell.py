@@ -8,12 +8,13 @@ trajectories itself. Every trajectory passes ``check_plan`` and a start check be
 executor sees it, and the wrist forces are checked before every controller cycle of it
 (the executor's guard), so that the arms stop within one cycle of the force limit. The
 fling is planned from where the stretch ended; when its stroke or lay-down would leave a
-workspace (a garment grasped near the workspace's edge, or stretched across the fling
+workspace (a garment grasped near the workspace's edge, or stretched along the fling
 direction), the stretched garment is first carried by the smallest horizontal shift that
 keeps the whole fling ``FlingParams.workspace_margin_m`` inside both workspaces (centred in
 the room there is when that is less), so the plan that reaches ``check_plan`` fits rather
-than being refused; only a fling deeper or wider than the workspaces is. A primitive never raises: it answers a ``StepOutcome`` whose ``outcome`` is one of the
-step outcomes of the service's API (``ok``, ``grasp_failure``, ``motion_failure``,
+than being refused; only a fling deeper or wider than the workspaces is. A primitive
+never raises: it answers a ``StepOutcome`` whose ``outcome`` is one of the step outcomes
+of the service's API (``ok``, ``grasp_failure``, ``motion_failure``,
 ``release_failure``), so that the episode loop can record it.
 """
 
