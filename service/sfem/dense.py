@@ -27,46 +27,22 @@ three detectors keep their roles in the code, the cards and the API.
 from __future__ import annotations
 
 import math
-from datetime import UTC, datetime
-from pathlib import Path
-from typing import Literal
 
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, Field, model_validator
 from torch import nn
 
+# the card and its config need no torch: they live in cards.py, which the service loads
+from service.sfem.cards import DENSE_CHECKPOINT_VERSION as DENSE_CHECKPOINT_VERSION
+from service.sfem.cards import DenseConfig
+from service.sfem.cards import DenseModelCard as DenseModelCard
+from service.sfem.cards import DenseTask as DenseTask
+from service.sfem.cards import is_dense_folder as is_dense_folder
 from service.sfem.network import SPPF, C2f, Conv, focal_loss
-from service.sfem.vocabulary import CROSSING_TYPES, SEAM_TYPES
 
-DENSE_CHECKPOINT_VERSION = 1
 HEATMAP_PRIOR = 0.05
 CROSSING_WEIGHT = 2.0
 GARMENT_WEIGHT = 0.5
-
-
-class DenseConfig(BaseModel):
-    """Width and heads of a dense SFEM network; saved in every dense model card."""
-
-    in_channels: int = Field(3, ge=1)
-    base_channels: int = Field(16, ge=4, description="Channels at stride 2")
-    seam_types: int = Field(len(SEAM_TYPES), ge=0, description="SLE head maps (0: no SLE head)")
-    crossing_types: int = Field(len(CROSSING_TYPES), ge=0, description="SCD head maps")
-    stride: Literal[2, 4] = Field(4, description="Output stride of the maps")
-    head_channels: int = Field(32, ge=4)
-    garment: bool = Field(False, description="A garment-probability head (the decoder's gate)")
-
-    @property
-    def widths(self) -> tuple[int, int, int, int, int]:
-        """Channels at strides 2, 4, 8, 16, 32."""
-        c = self.base_channels
-        return (c, 2 * c, 4 * c, 6 * c, 8 * c)
-
-    @model_validator(mode="after")
-    def _some_head(self) -> DenseConfig:
-        if self.seam_types == 0 and self.crossing_types == 0:
-            raise ValueError("a dense network needs a seam head, a crossing head or both")
-        return self
 
 
 class DenseSeamNet(nn.Module):
@@ -122,76 +98,6 @@ class DenseSeamNet(nn.Module):
         if self.garment_head is not None:
             return seams, crossings, self.garment_head(y)
         return seams, crossings
-
-
-DenseTask = Literal["sle+scd1", "scd2"]
-
-
-class DenseModelCard(BaseModel):
-    """``card.json`` of a dense model folder: what it predicts, how to feed it, what it measured."""
-
-    format: Literal["sis-dense-detector"] = "sis-dense-detector"
-    version: Literal[1] = 1
-    task: DenseTask
-    seam_types: list[str]
-    crossing_types: list[str]
-    config: DenseConfig
-    imgsz: int = Field(gt=0, description="Square letterboxed input size in pixels")
-    lambda_thres: float = Field(description="Algorithm 1's threshold in input pixels")
-    input: str = "RGB, float32 in [0, 1], NCHW, letterboxed with grey (114) padding"
-    onnx_file: str = "model.onnx"
-    checkpoint_file: str = "checkpoint.pt"
-    seam_threshold: float = Field(0.5, gt=0, lt=1, description="Seam probability of a seam pixel")
-    crossing_threshold: float = Field(0.3, gt=0, lt=1, description="Minimum crossing confidence")
-    min_segment_px: float = Field(8.0, ge=0, description="Shortest segment kept, input pixels")
-    max_deviation_px: float = Field(4.0, gt=0, description="Simplification tolerance, input px")
-    crossing_box_px: float = Field(24.0, gt=0, description="Side of a crossing's box, input px")
-    garment_threshold: float = Field(
-        0.5, gt=0, lt=1, description="Garment probability below which detections are dropped"
-    )
-    seam_map_source: str | None = Field(None, description="SCD2: 'ground_truth' or an SLE folder")
-    dataset: str = ""
-    data_command: str = ""
-    train_command: str = ""
-    seed: int = 0
-    train_images: int = 0
-    val_images: int = 0
-    epochs: int = 0
-    best_epoch: int | None = None
-    train_seconds: float = 0.0
-    threads: int = 0
-    best_val_score: float | None = None
-    onnx_max_abs_diff: float | None = None
-    files_sha256: dict[str, str] = Field(default_factory=dict)
-    init_from: dict | None = Field(
-        None, description="The model this one was fine-tuned from, and how that was trained"
-    )
-    metrics: dict = Field(default_factory=dict, description="Evaluations, by dataset name")
-    created_at: datetime = Field(default_factory=lambda: datetime.now(UTC))
-
-    def save(self, folder: Path) -> Path:
-        from service.sfem.dataset import atomic_write_text
-
-        path = Path(folder) / "card.json"
-        atomic_write_text(path, self.model_dump_json(indent=2) + "\n")
-        return path
-
-    @classmethod
-    def load(cls, folder: Path) -> DenseModelCard:
-        path = Path(folder) / "card.json"
-        return cls.model_validate_json(path.read_bytes())
-
-
-def is_dense_folder(folder: Path) -> bool:
-    """Whether ``folder/card.json`` is a dense model's card (not a box detector's)."""
-    import json
-
-    try:
-        return json.loads((Path(folder) / "card.json").read_bytes()).get("format") == (
-            "sis-dense-detector"
-        )
-    except (OSError, ValueError, AttributeError):
-        return False
 
 
 # --- losses ----------------------------------------------------------------------------------

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from service.sfem.cards import DenseModelCard, is_dense_folder
 from service.sfem.dense_decode import Decoding, decode_maps, sigmoid
 from service.sfem.garment import GarmentMap, garment_regions
 from service.sfem.geometry import SegmentLabel, segment_to_box
@@ -74,8 +75,6 @@ class DenseDetector:
     """A dense model folder, ready to analyse RGB images (module docstring)."""
 
     def __init__(self, folder: Path, backend: Backend = "auto", threads: int = 2):
-        from service.sfem.dense import DenseModelCard
-
         self.folder = Path(folder)
         if not self.folder.is_dir():
             raise ModelLoadError(f"model folder not found: {self.folder}")
@@ -202,7 +201,6 @@ def to_original_segment(seg: SegmentLabel, box: Letterbox) -> SegmentLabel:
 
 def load_detector(folder: Path, threads: int = 2) -> Any:
     """A box ``Detector`` or a ``DenseDetector``, whichever the folder's card describes."""
-    from service.sfem.dense import is_dense_folder
     from service.sfem.inference import Detector
 
     if is_dense_folder(folder):

@@ -20,9 +20,9 @@ import cv2
 import numpy as np
 from scipy.ndimage import maximum_filter
 
+from service.sfem.cards import CHECKPOINT_VERSION, ModelCard
 from service.sfem.geometry import OrientedBox, SegmentLabel, box_to_segment
 from service.sfem.merge import merge_crossings
-from service.sfem.network import CHECKPOINT_VERSION, ModelCard
 from service.sfem.seam_map import draw_seam_map
 from service.sfem.vocabulary import CROSSING_TYPES, split_sle_class
 

@@ -14,90 +14,18 @@ the onnxruntime and torch paths share it.
 from __future__ import annotations
 
 import math
-from datetime import UTC, datetime
-from pathlib import Path
-from typing import Literal
 
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, Field, model_validator
 from torch import nn
 
-from sis_contract.files import atomic_write_text
-
-# Version of the dicts saved in checkpoint.pt / last.pt / best.pt (torch files, no JSON).
-CHECKPOINT_VERSION = 1
+# the card and its config need no torch: they live in cards.py, which the service loads
+from service.sfem.cards import CHECKPOINT_VERSION as CHECKPOINT_VERSION
+from service.sfem.cards import DetectorConfig
+from service.sfem.cards import ModelCard as ModelCard
 
 # A heatmap prior of 0.1 (CenterNet's initial bias −2.19): the loss starts small and stable.
 HEATMAP_PRIOR = 0.1
-
-
-class DetectorConfig(BaseModel):
-    """Width, depth and output stride of the detector; saved in every model card."""
-
-    num_classes: int = Field(ge=1, description="16 for the SLE, 3 for the SCDs")
-    base_channels: int = Field(16, ge=2, description="Channels at stride 2; doubled per stage")
-    depth: int = Field(1, ge=1, description="Bottlenecks per C2f block")
-    stride: Literal[4, 8] = Field(8, description="Output stride of the head")
-    head_channels: int = Field(64, ge=4, description="Hidden channels of each head branch")
-
-    @property
-    def widths(self) -> tuple[int, int, int, int, int]:
-        """Channels at strides 2, 4, 8, 16, 32."""
-        c = self.base_channels
-        return (c, 2 * c, 4 * c, 8 * c, 16 * c)
-
-    @property
-    def out_channels(self) -> int:
-        """Heatmap (one per class) + size (w, h) + offset (dx, dy)."""
-        return self.num_classes + 4
-
-
-class ModelCard(BaseModel):
-    """``card.json`` beside every trained model: what it detects and how to feed it."""
-
-    format: Literal["sis-detector"] = "sis-detector"
-    version: Literal[1] = 1
-    task: Literal["sle", "scd1", "scd2"]
-    class_names: list[str]
-    config: DetectorConfig
-    imgsz: int = Field(gt=0, description="Square letterboxed input size in pixels")
-    lambda_thres: float = Field(description="Algorithm 1's threshold the SLE targets used")
-    input: str = "RGB, float32 in [0, 1], NCHW, letterboxed with grey (114) padding"
-    onnx_file: str = "model.onnx"
-    checkpoint_file: str = "checkpoint.pt"
-    dataset: str = ""
-    train_images: int = 0
-    val_images: int = 0
-    epochs: int = 0
-    best_val_loss: float | None = None
-    onnx_max_abs_diff: float | None = Field(None, description="onnxruntime vs torch at export")
-    score_threshold: float = Field(0.3, ge=0, le=1, description="Decoding's minimum confidence")
-    seam_map_source: str | None = Field(None, description="SCD2 only: 'ground_truth' or an SLE")
-    created_at: datetime = Field(default_factory=lambda: datetime.now(UTC))
-
-    @model_validator(mode="after")
-    def _one_name_per_class(self) -> ModelCard:
-        if len(self.class_names) != self.config.num_classes:
-            raise ValueError(
-                f"{len(self.class_names)} class names for {self.config.num_classes} classes"
-            )
-        return self
-
-    def save(self, folder: Path) -> Path:
-        path = Path(folder) / "card.json"
-        atomic_write_text(path, self.model_dump_json(indent=2))
-        return path
-
-    @classmethod
-    def load(cls, folder: Path) -> ModelCard:
-        path = Path(folder) / "card.json"
-        if not path.is_file():
-            raise FileNotFoundError(f"model card not found: {path}")
-        try:
-            return cls.model_validate_json(path.read_text())
-        except ValueError as exc:
-            raise ValueError(f"invalid model card {path}: {exc}") from exc
 
 
 # --- building blocks ------------------------------------------------------------------

@@ -1,0 +1,185 @@
+"""The model cards of the SFEM detectors, and their network configs, without torch.
+
+``card.json`` beside every trained model says what it detects and how to feed it: the
+box detectors' ``ModelCard`` (``network.py``) and the dense ones' ``DenseModelCard``
+(``dense.py``). The service reads them to serve a folder on onnxruntime, so they live here,
+apart from the networks: serving needs neither torch nor the training code.
+"""
+
+from __future__ import annotations
+
+import json
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, Field, model_validator
+
+from service.sfem.vocabulary import CROSSING_TYPES, SEAM_TYPES
+from sis_contract.files import atomic_write_text
+
+# Version of the dicts saved in checkpoint.pt / last.pt / best.pt (torch files, no JSON).
+CHECKPOINT_VERSION = 1
+
+
+class DetectorConfig(BaseModel):
+    """Width, depth and output stride of the detector; saved in every model card."""
+
+    num_classes: int = Field(ge=1, description="16 for the SLE, 3 for the SCDs")
+    base_channels: int = Field(16, ge=2, description="Channels at stride 2; doubled per stage")
+    depth: int = Field(1, ge=1, description="Bottlenecks per C2f block")
+    stride: Literal[4, 8] = Field(8, description="Output stride of the head")
+    head_channels: int = Field(64, ge=4, description="Hidden channels of each head branch")
+
+    @property
+    def widths(self) -> tuple[int, int, int, int, int]:
+        """Channels at strides 2, 4, 8, 16, 32."""
+        c = self.base_channels
+        return (c, 2 * c, 4 * c, 8 * c, 16 * c)
+
+    @property
+    def out_channels(self) -> int:
+        """Heatmap (one per class) + size (w, h) + offset (dx, dy)."""
+        return self.num_classes + 4
+
+
+class ModelCard(BaseModel):
+    """``card.json`` beside every trained model: what it detects and how to feed it."""
+
+    format: Literal["sis-detector"] = "sis-detector"
+    version: Literal[1] = 1
+    task: Literal["sle", "scd1", "scd2"]
+    class_names: list[str]
+    config: DetectorConfig
+    imgsz: int = Field(gt=0, description="Square letterboxed input size in pixels")
+    lambda_thres: float = Field(description="Algorithm 1's threshold the SLE targets used")
+    input: str = "RGB, float32 in [0, 1], NCHW, letterboxed with grey (114) padding"
+    onnx_file: str = "model.onnx"
+    checkpoint_file: str = "checkpoint.pt"
+    dataset: str = ""
+    train_images: int = 0
+    val_images: int = 0
+    epochs: int = 0
+    best_val_loss: float | None = None
+    onnx_max_abs_diff: float | None = Field(None, description="onnxruntime vs torch at export")
+    score_threshold: float = Field(0.3, ge=0, le=1, description="Decoding's minimum confidence")
+    seam_map_source: str | None = Field(None, description="SCD2 only: 'ground_truth' or an SLE")
+    created_at: datetime = Field(default_factory=lambda: datetime.now(UTC))
+
+    @model_validator(mode="after")
+    def _one_name_per_class(self) -> ModelCard:
+        if len(self.class_names) != self.config.num_classes:
+            raise ValueError(
+                f"{len(self.class_names)} class names for {self.config.num_classes} classes"
+            )
+        return self
+
+    def save(self, folder: Path) -> Path:
+        path = Path(folder) / "card.json"
+        atomic_write_text(path, self.model_dump_json(indent=2))
+        return path
+
+    @classmethod
+    def load(cls, folder: Path) -> ModelCard:
+        path = Path(folder) / "card.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"model card not found: {path}")
+        try:
+            return cls.model_validate_json(path.read_text())
+        except ValueError as exc:
+            raise ValueError(f"invalid model card {path}: {exc}") from exc
+
+
+# --- dense models ----------------------------------------------------------------------
+
+DENSE_CHECKPOINT_VERSION = 1
+
+
+class DenseConfig(BaseModel):
+    """Width and heads of a dense SFEM network; saved in every dense model card."""
+
+    in_channels: int = Field(3, ge=1)
+    base_channels: int = Field(16, ge=4, description="Channels at stride 2")
+    seam_types: int = Field(len(SEAM_TYPES), ge=0, description="SLE head maps (0: no SLE head)")
+    crossing_types: int = Field(len(CROSSING_TYPES), ge=0, description="SCD head maps")
+    stride: Literal[2, 4] = Field(4, description="Output stride of the maps")
+    head_channels: int = Field(32, ge=4)
+    garment: bool = Field(False, description="A garment-probability head (the decoder's gate)")
+
+    @property
+    def widths(self) -> tuple[int, int, int, int, int]:
+        """Channels at strides 2, 4, 8, 16, 32."""
+        c = self.base_channels
+        return (c, 2 * c, 4 * c, 6 * c, 8 * c)
+
+    @model_validator(mode="after")
+    def _some_head(self) -> DenseConfig:
+        if self.seam_types == 0 and self.crossing_types == 0:
+            raise ValueError("a dense network needs a seam head, a crossing head or both")
+        return self
+
+
+DenseTask = Literal["sle+scd1", "scd2"]
+
+
+class DenseModelCard(BaseModel):
+    """``card.json`` of a dense model folder: what it predicts, how to feed it, what it measured."""
+
+    format: Literal["sis-dense-detector"] = "sis-dense-detector"
+    version: Literal[1] = 1
+    task: DenseTask
+    seam_types: list[str]
+    crossing_types: list[str]
+    config: DenseConfig
+    imgsz: int = Field(gt=0, description="Square letterboxed input size in pixels")
+    lambda_thres: float = Field(description="Algorithm 1's threshold in input pixels")
+    input: str = "RGB, float32 in [0, 1], NCHW, letterboxed with grey (114) padding"
+    onnx_file: str = "model.onnx"
+    checkpoint_file: str = "checkpoint.pt"
+    seam_threshold: float = Field(0.5, gt=0, lt=1, description="Seam probability of a seam pixel")
+    crossing_threshold: float = Field(0.3, gt=0, lt=1, description="Minimum crossing confidence")
+    min_segment_px: float = Field(8.0, ge=0, description="Shortest segment kept, input pixels")
+    max_deviation_px: float = Field(4.0, gt=0, description="Simplification tolerance, input px")
+    crossing_box_px: float = Field(24.0, gt=0, description="Side of a crossing's box, input px")
+    garment_threshold: float = Field(
+        0.5, gt=0, lt=1, description="Garment probability below which detections are dropped"
+    )
+    seam_map_source: str | None = Field(None, description="SCD2: 'ground_truth' or an SLE folder")
+    dataset: str = ""
+    data_command: str = ""
+    train_command: str = ""
+    seed: int = 0
+    train_images: int = 0
+    val_images: int = 0
+    epochs: int = 0
+    best_epoch: int | None = None
+    train_seconds: float = 0.0
+    threads: int = 0
+    best_val_score: float | None = None
+    onnx_max_abs_diff: float | None = None
+    files_sha256: dict[str, str] = Field(default_factory=dict)
+    init_from: dict | None = Field(
+        None, description="The model this one was fine-tuned from, and how that was trained"
+    )
+    metrics: dict = Field(default_factory=dict, description="Evaluations, by dataset name")
+    created_at: datetime = Field(default_factory=lambda: datetime.now(UTC))
+
+    def save(self, folder: Path) -> Path:
+        path = Path(folder) / "card.json"
+        atomic_write_text(path, self.model_dump_json(indent=2) + "\n")
+        return path
+
+    @classmethod
+    def load(cls, folder: Path) -> DenseModelCard:
+        path = Path(folder) / "card.json"
+        return cls.model_validate_json(path.read_bytes())
+
+
+def is_dense_folder(folder: Path) -> bool:
+    """Whether ``folder/card.json`` is a dense model's card (not a box detector's)."""
+    try:
+        return json.loads((Path(folder) / "card.json").read_bytes()).get("format") == (
+            "sis-dense-detector"
+        )
+    except (OSError, ValueError, AttributeError):
+        return False
