@@ -14,8 +14,7 @@ from typing import Annotated, Literal
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-# The detectors and the decision-matrix prior that ship with the project (models/).
-SHIPPED_MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
+from service.resources import models_dir as shipped_models_dir
 
 
 class Settings(BaseSettings):
@@ -66,8 +65,9 @@ class Settings(BaseSettings):
 
     # --- perception ----------------------------------------------------------------
     models_dir: Path = Field(
-        SHIPPED_MODELS_DIR,
-        description="Folder the model names resolve in (default: the shipped models/)",
+        default_factory=shipped_models_dir,
+        description="Folder the model names resolve in (default: the shipped models/, "
+        "service.models in an installed package)",
     )
     sle_model: str | None = Field(
         "sle_scd1",

@@ -39,6 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from pydantic import ValidationError
 
+    from service.resources import ShippedFilesError
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -49,6 +51,9 @@ def main(argv: list[str] | None = None) -> int:
         for error in exc.errors():
             name = "SIS_" + "_".join(str(p) for p in error["loc"]).upper()
             print(f"sis: invalid setting {name}: {error['msg']}", file=sys.stderr)
+        return 2
+    except ShippedFilesError as exc:  # the migrations or models are not installed
+        print(f"sis: {exc}", file=sys.stderr)
         return 2
     return int(result or 0)
 

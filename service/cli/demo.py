@@ -10,6 +10,7 @@ The service keeps running after the episodes until Ctrl-C, so the dashboard can 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import shutil
 import subprocess
@@ -19,8 +20,6 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-REPO = Path(__file__).resolve().parents[2]
-SIM_CELL_CONFIG = REPO / "robot_client" / "configs" / "sim-cell.toml"
 MODEL_NAMES = ("sle", "scd1", "scd2")
 
 
@@ -58,6 +57,23 @@ def wait_ready(url: str, server, timeout_s: float = 120.0) -> None:
     raise RuntimeError(f"the service did not come up at {url}")
 
 
+def sim_cell_config() -> Path:
+    """The simulated cell's config that ships in ``robot_client/configs/``.
+
+    Found through the installed ``robot_client`` package without importing it (the service
+    never imports the robot side), in a source checkout and in an installed wheel alike.
+    """
+    spec = importlib.util.find_spec("robot_client")
+    if spec is None or not spec.submodule_search_locations:
+        raise FileNotFoundError(
+            "sis demo needs the robot side and its simulator: pip install 'sis[service,sim]'"
+        )
+    path = Path(next(iter(spec.submodule_search_locations))) / "configs" / "sim-cell.toml"
+    if not path.is_file():
+        raise FileNotFoundError(f"the simulated cell's config is missing: {path}")
+    return path
+
+
 def robot_command(
     url: str,
     trials: int,
@@ -65,12 +81,15 @@ def robot_command(
     seed: int | None,
     oracle_seams: bool = False,
     policies: str = "sis,random",
+    outbox: Path | None = None,
 ) -> list[str]:
     """``sis-robot run`` taking ``policies`` in turn, with a per-policy table at the end
     (``--report summary``) rather than a JSON line per trial."""
     exe = shutil.which("sis-robot", path=str(Path(sys.executable).parent)) or "sis-robot"
     command = [exe, "run", "--cell", str(cell), "--service", url, "--trials", str(trials)]
     command += ["--policy", policies, "--report", "summary"]
+    if outbox is not None:
+        command += ["--outbox", str(outbox)]
     if seed is not None:
         command += ["--seed", str(seed)]
     if oracle_seams:
@@ -85,6 +104,16 @@ def demo(args: argparse.Namespace) -> int:
     if args.data_dir:
         overrides["data_dir"] = args.data_dir
     settings = Settings(**overrides)
+    # the shipped cell's outbox goes in the data folder (its own path is relative to the
+    # file, which in an installed package lies under site-packages)
+    cell, outbox = args.cell, None
+    if args.trials > 0 and cell is None:
+        try:
+            cell = sim_cell_config()
+        except FileNotFoundError as exc:
+            print(f"sis demo: {exc}", file=sys.stderr)
+            return 2
+        outbox = settings.data_dir / "sim-outbox.sqlite3"
     url = f"http://{settings.host}:{settings.port}"
     server, thread = start_server(settings)
     try:
@@ -114,7 +143,7 @@ def demo(args: argparse.Namespace) -> int:
     rc = 0
     if args.trials > 0:
         command = robot_command(
-            url, args.trials, args.cell, args.seed, args.oracle_seams, args.policies
+            url, args.trials, cell, args.seed, args.oracle_seams, args.policies, outbox
         )
         print("Simulated cell:", " ".join(command), flush=True)
         env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
@@ -122,7 +151,7 @@ def demo(args: argparse.Namespace) -> int:
             rc = subprocess.call(command, env=env)
         except FileNotFoundError:
             print(
-                "sis demo: the sis-robot command is missing; reinstall with pip install -e .",
+                "sis demo: the sis-robot command is missing; pip install 'sis[service,sim]'",
                 file=sys.stderr,
             )
             rc = 2
@@ -159,7 +188,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--trials", type=int, default=10, help="trials the simulated cell runs (0: none)"
     )
     parser.add_argument(
-        "--cell", type=Path, default=SIM_CELL_CONFIG, help="cell config of the robot side"
+        "--cell",
+        type=Path,
+        default=None,
+        help="cell config of the robot side (None: the shipped robot_client/configs/sim-cell.toml, "
+        "its outbox in the data folder)",
     )
     parser.add_argument(
         "--seed",

@@ -7,8 +7,6 @@ creates the tables, the others find them at the head revision and change nothing
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
@@ -16,15 +14,14 @@ from alembic.script import ScriptDirectory
 from sqlalchemy import Connection, Engine, text
 
 from service.db.engine import SCHEMA_LOCK_KEY
-
-MIGRATIONS_DIR = Path(__file__).resolve().parents[2] / "migrations"
+from service.resources import migrations_dir
 
 
 def alembic_config() -> Config:
-    if not (MIGRATIONS_DIR / "env.py").exists():
-        raise FileNotFoundError(f"Alembic migrations not found in {MIGRATIONS_DIR}")
-    config = Config(str(MIGRATIONS_DIR / "alembic.ini"))
-    config.set_main_option("script_location", str(MIGRATIONS_DIR))
+    """The shipped migrations (``migrations/``, or ``service.migrations`` in a wheel)."""
+    folder = migrations_dir()
+    config = Config(str(folder / "alembic.ini"))
+    config.set_main_option("script_location", str(folder))
     return config
 
 
