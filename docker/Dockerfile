@@ -12,11 +12,12 @@ WORKDIR /opt/sis
 COPY pyproject.toml README.md ./
 COPY service ./service
 COPY robot_client ./robot_client
+COPY sis_contract ./sis_contract
 COPY migrations ./migrations
 COPY models ./models
-# torch 2.13.0 as its CPU build; the index keeps pip off the multi-GB CUDA wheels
-RUN pip install --extra-index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
-    && pip install -e .
+# the service extra: the detectors run on onnxruntime, no torch; the migrations and models
+# are installed inside the package (service.migrations, service.models)
+RUN pip install '.[service]'
 
 RUN useradd --system --home /var/lib/sis sis && mkdir -p /var/lib/sis && chown sis /var/lib/sis
 USER sis
