@@ -81,6 +81,13 @@ class Settings(BaseSettings):
     onnx_threads: int = Field(2, description="Intra-op threads of onnxruntime sessions")
     crossings_per_type: int = Field(2, description="Kept per crossing type after the SCD merge")
     lambda_thres: int = Field(8, description="Algorithm 1's minimum box side, in pixels")
+    grasp_garment_threshold: float = Field(
+        0.95,
+        gt=0,
+        lt=1,
+        description="Garment probability a grasp point needs (the SLE's garment head): "
+        "/v1/grasp chooses among candidates on or next to such cloth and places the points on it",
+    )
 
     # --- coverage --------------------------------------------------------------------
     segmentation: Literal["auto", "sam"] = Field("auto", description="auto (no weights) or sam")

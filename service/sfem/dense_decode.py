@@ -25,10 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import maximum_filter
 
-from service.sfem.garment import garment_regions
+from service.sfem.garment import GATE_DILATION_CELLS, garment_regions
 from service.sfem.geometry import SegmentLabel, simplify_polyline
 
-GATE_DILATION_CELLS = 2  # 8 px at stride 4: crossings lie on the outline, seams along it
 GATE_ON_FRACTION = 0.5  # share of a segment's points that must lie on the garment
 
 # 8-neighbourhood offsets (dy, dx)

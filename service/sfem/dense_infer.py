@@ -57,7 +57,9 @@ class DenseOutput:
         side = mask.shape[1] * self.stride  # the square model input
         width = round((side - 2 * box.pad_x) / box.scale)
         height = round((side - 2 * box.pad_y) / box.scale)
-        return GarmentMap(mask, box.scale, box.pad_x, box.pad_y, self.stride, width, height)
+        return GarmentMap(
+            mask, box.scale, box.pad_x, box.pad_y, self.stride, width, height, self.garment_prob
+        )
 
     @property
     def garment(self) -> GarmentMap | None:

@@ -13,12 +13,13 @@ one that had to be moved.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.ndimage import distance_transform_edt, label
 
 GATE_MIN_PART = 0.2  # a region other than the largest is kept from this share of its size
+GATE_DILATION_CELLS = 2  # 8 px at stride 4: crossings lie on the outline, seams along it
 PLACE_INSET_CELLS = 2.0  # a placed point has cloth at least this far around it (grid cells)
 
 
@@ -47,6 +48,23 @@ class GarmentMap:
     stride: int
     width: int  # the image's size in pixels
     height: int
+    prob: np.ndarray | None = None  # (h, w) the head's probabilities, for ``at``
+
+    def at(self, threshold: float) -> GarmentMap:
+        """The same map with its regions taken at another probability ``threshold``."""
+        if self.prob is None:
+            raise ValueError("this garment map keeps no probabilities to threshold again")
+        return replace(self, mask=garment_regions(self.prob, threshold))
+
+    def near(self, x: float, y: float) -> bool:
+        """Whether (x, y) lies on the regions widened by ``GATE_DILATION_CELLS`` (the gate)."""
+        size = 2 * GATE_DILATION_CELLS + 1
+        row, col = self.cell_of(x, y)
+        h, w = self.mask.shape
+        r0, c0 = max(0, row - size // 2), max(0, col - size // 2)
+        return bool(
+            self.mask[r0 : min(h, row + size // 2 + 1), c0 : min(w, col + size // 2 + 1)].any()
+        )
 
     def cell_of(self, x: float, y: float) -> tuple[int, int]:
         """The grid cell (row, column) of image point (x, y), clipped to the grid."""

@@ -82,3 +82,45 @@ def test_regions_keep_the_largest_and_those_near_its_size():
     prob[2:4, 35:38] = 0.9  # a speck, 6 cells
     regions = garment_regions(prob, 0.5)
     assert regions[10, 10] and regions[34, 34] and not regions[3, 36]
+
+
+def test_a_map_taken_at_a_higher_threshold_keeps_only_the_surer_cloth():
+    prob = np.zeros((32, 32))
+    prob[8:24, 8:24] = 0.99  # the shirt
+    prob[2:8, 20:30] = 0.7  # a dark object against it, taken for cloth with less certainty
+    loose = GarmentMap(garment_regions(prob, 0.5), 0.5, 0.0, 0.0, 4, 256, 256, prob)
+    sure = loose.at(0.95)
+    x, y = loose.point_of(3, 28)
+    assert loose.contains(x, y) and not sure.contains(x, y)
+    assert sure.contains(*loose.point_of(16, 16))
+    with pytest.raises(ValueError, match="no probabilities"):
+        _map(_square()).at(0.9)
+
+
+def test_near_is_the_gate_two_cells_around_the_map():
+    garment = _map(_square(lo=10, hi=20))
+    assert garment.near(*garment.point_of(8, 15))  # two cells above the top row
+    assert not garment.near(*garment.point_of(7, 15))  # three
+    assert garment.near(*garment.point_of(21, 21))  # diagonally, within two cells
+
+
+def test_grasp_candidates_off_the_cloth_are_not_offered_to_dmim():
+    from service.api.routes.grasp import on_cloth
+
+    garment = _map(_square())
+    xi, yi = garment.point_of(16, 16)  # on the shirt
+    xo, yo = garment.point_of(2, 2)  # on the table, far from it
+    seg = {"type": "solid", "x1": xi - 4, "y1": yi, "x2": xi + 4, "y2": yi}
+    off = {"type": "solid", "x1": xo - 4, "y1": yo, "x2": xo + 4, "y2": yo}
+    kept = on_cloth(
+        {
+            "segments": [seg, off],
+            "crossings": [
+                {"type": "shoulder", "x": xi, "y": yi},
+                {"type": "shoulder", "x": xo, "y": yo},
+            ],
+        },
+        garment,
+    )
+    assert kept["segments"] == [seg]
+    assert [(c["x"], c["y"]) for c in kept["crossings"]] == [(xi, yi)]

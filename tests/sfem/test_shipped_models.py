@@ -83,6 +83,8 @@ def test_one_image_through_the_whole_pipeline(shipped_env, tmp_path, image_path)
         assert pair["left"] != pair["right"]
         # Both points were placed on the cloth: the garment map would not move them again.
         assert set(pair["moved_px"]) == {"left", "right"}
-        garment = SeamPipeline.from_settings(Settings(data_dir=tmp_path)).detect(image).garment
+        settings = Settings(data_dir=tmp_path)
+        garment = SeamPipeline.from_settings(settings).detect(image).garment
+        garment = garment.at(settings.grasp_garment_threshold)
         for point in (pair["left"], pair["right"]):
             assert garment.place(point["x"], point["y"])[2] == 0.0

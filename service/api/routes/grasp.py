@@ -167,6 +167,9 @@ async def grasp(request: Request) -> GraspResponse:
             timing["total"] = (time.perf_counter() - start) * 1000.0
             return GraspResponse(**fields, candidates={}, timing_ms=timing)
         candidates, timing, garment = await detect_for_policy(request, image, policy)
+        if garment is not None:
+            garment = garment.at(request.app.state.settings.grasp_garment_threshold)
+            candidates = on_cloth(candidates, garment)
     else:
         raise Problem(
             415,
@@ -183,6 +186,19 @@ async def grasp(request: Request) -> GraspResponse:
     request.app.state.metrics.grasps.labels(policy).inc()
     timing = {**timing, **decision_timing, "total": (time.perf_counter() - start) * 1000.0}
     return GraspResponse(**fields, candidates=candidates, timing_ms=timing)
+
+
+def on_cloth(candidates: dict, garment) -> dict:
+    """The candidates whose grasp point (a segment's midpoint, a crossing's centre, as
+    ``dmim.select.candidates_from`` takes them) lies on or next to the garment map."""
+    return {
+        "segments": [
+            s
+            for s in candidates["segments"]
+            if garment.near((s["x1"] + s["x2"]) / 2, (s["y1"] + s["y2"]) / 2)
+        ],
+        "crossings": [c for c in candidates["crossings"] if garment.near(c["x"], c["y"])],
+    }
 
 
 def place_on_garment(fields: dict, garment) -> dict[str, float]:
