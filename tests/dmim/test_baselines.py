@@ -68,8 +68,8 @@ def cand(t, x, y):
     return Candidate(t, float(x), float(y), "crossing", 0)
 
 
-SHOULDERS_AND_HEMS = [cand("shoulder", 0, 0), cand("shoulder", 50, 0),
-                      cand("bottom_hem", 0, 90), cand("bottom_hem", 60, 90)]  # fmt: skip
+SHOULDERS_AND_HEMS = [cand("shoulder", 0, 0), cand("shoulder", 500, 0),
+                      cand("bottom_hem", 0, 900), cand("bottom_hem", 600, 900)]  # fmt: skip
 
 
 def test_ucb_tries_an_untried_csst_before_a_well_scored_one():
@@ -93,7 +93,7 @@ def test_ucb_prefers_a_little_tried_csst_to_a_mediocre_well_tried_one():
     assert rows[1][1] == pytest.approx(0.70 + UCB_C * math.sqrt(math.log(n) / 40))
     choice = select_ucb(SHOULDERS_AND_HEMS, matrix)
     assert choice.csst == ("bottom_hem", "bottom_hem") and choice.trials == 2
-    assert {choice.left.x, choice.right.x} == {0.0, 60.0}  # its most distant pair
+    assert {choice.left.x, choice.right.x} == {0.0, 600.0}  # its most distant pair
 
 
 def test_ucb_with_every_csst_well_tried_is_greedy():
