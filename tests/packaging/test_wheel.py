@@ -73,15 +73,21 @@ def tree_files(root: Path) -> dict[str, Path]:
 
 
 @pytest.fixture(scope="module")
-def wheel(tmp_path_factory) -> Path:
-    source = tmp_path_factory.mktemp("source")
+def source(tmp_path_factory) -> Path:
+    """A snapshot of the files the wheel is built from (the tree may change meanwhile)."""
+    root = tmp_path_factory.mktemp("source")
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info")
     for name in (*SOURCES, *DATA):
         path = REPO / name
         if path.is_dir():
-            shutil.copytree(path, source / name, ignore=ignore)
+            shutil.copytree(path, root / name, ignore=ignore)
         else:
-            shutil.copy2(path, source / name)
+            shutil.copy2(path, root / name)
+    return root
+
+
+@pytest.fixture(scope="module")
+def wheel(source, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("dist")
     pip = (sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-index")
     run(*pip, "--no-build-isolation", "--wheel-dir", out, source)
@@ -113,14 +119,15 @@ def clean_env(**extra: str) -> dict[str, str]:
     return {**env, **extra}
 
 
-def test_the_wheel_holds_every_module_the_migrations_and_the_models(wheel):
+def test_the_wheel_holds_every_module_the_migrations_and_the_models(source, wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     for package in PACKAGES:
-        expected = {f"{package}/{rel}" for rel in tree_files(REPO / package)}
+        expected = {f"{package}/{rel}" for rel in tree_files(source / package)}
         assert expected - names == set(), f"files of {package} missing from the wheel"
     with zipfile.ZipFile(wheel) as z:
         for folder, target in DATA.items():
-            for rel, path in tree_files(REPO / folder).items():
+            assert tree_files(source / folder), f"{folder}/ was not copied"
+            for rel, path in tree_files(source / folder).items():
                 inside = f"{target}/{rel}"
                 assert inside in names, f"{inside} is missing from the wheel"
                 digest = hashlib.sha256(z.read(inside)).hexdigest()
