@@ -46,7 +46,9 @@ MIN_PAIR_SEPARATION_PX = 64.0
 """The closest two grasp points of a pair may be, in image pixels. The cell's arms keep
 80 mm apart (``robot_client.safety.SafetyLimits.min_separation_m``); on the simulated
 cell's 640 px camera a table millimetre is 0.42 to 0.63 px (far to near edge), so 64 px is
-at least 100 mm anywhere on its table: the 80 mm and room for the approach."""
+at least 100 mm anywhere on its table: the 80 mm and room for the approach. A camera of
+another resolution or field of view needs its own value (a 128 px image of the same view:
+12.8 px); the selectors read this name at each call."""
 
 UCB_C = 0.2
 """The exploration weight of ``sis-ucb``: u_kl is a mean ncov (0..1), so a CSST tried once
@@ -131,8 +133,10 @@ def rank_cssts(
     ]
 
 
-def _check_separation(min_separation_px: float) -> float:
-    value = float(min_separation_px)
+def _check_separation(min_separation_px: float | None) -> float:
+    """The minimum to use: the given one, checked, or ``MIN_PAIR_SEPARATION_PX`` (read at
+    the call, so that a deployment or a test with another camera can set it)."""
+    value = float(MIN_PAIR_SEPARATION_PX if min_separation_px is None else min_separation_px)
     if not (np.isfinite(value) and value >= 0):
         raise ValueError(
             f"the minimum pair separation must be a finite number of pixels >= 0, got {min_separation_px!r}"
@@ -141,7 +145,7 @@ def _check_separation(min_separation_px: float) -> float:
 
 
 def most_distant_pair(
-    a: list[Candidate], b: list[Candidate], same: bool, min_separation_px: float = 0.0
+    a: list[Candidate], b: list[Candidate], same: bool, min_separation_px: float | None = 0.0
 ) -> tuple[Candidate, Candidate] | None:
     """The most distant pair with one point from ``a`` and one from ``b``; None when no
     pair is at least ``min_separation_px`` apart (or there is no pair)."""
@@ -195,7 +199,7 @@ def order_left_right(p: Candidate, q: Candidate) -> tuple[Candidate, Candidate]:
 def select_pair(
     candidates: list[Candidate],
     matrix: list[MatrixEntry],
-    min_separation_px: float = MIN_PAIR_SEPARATION_PX,
+    min_separation_px: float | None = None,
 ) -> Selection:
     """The SIS choice: best-scored present CSST, then its most distant pair (a CSST with
     no pair ``min_separation_px`` apart is passed over for the next)."""
@@ -231,7 +235,7 @@ def select_ucb(
     candidates: list[Candidate],
     matrix: list[MatrixEntry],
     c: float = UCB_C,
-    min_separation_px: float = MIN_PAIR_SEPARATION_PX,
+    min_separation_px: float | None = None,
 ) -> Selection:
     """The ``sis-ucb`` choice: the present CSST of highest bound, then its most distant pair
     (a CSST with no pair ``min_separation_px`` apart is passed over for the next)."""
@@ -247,7 +251,7 @@ def select_random(
     candidates: list[Candidate],
     matrix: list[MatrixEntry],
     rng: np.random.Generator,
-    min_separation_px: float = MIN_PAIR_SEPARATION_PX,
+    min_separation_px: float | None = None,
 ) -> Selection:
     """The baseline: a uniformly random pair of distinct candidates, among the pairs at
     least ``min_separation_px`` apart."""

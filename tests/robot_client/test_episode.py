@@ -29,7 +29,7 @@ from robot_client.service_client import ServiceClient, ServiceRejected
 from service.api.app import create_app
 from service.settings import Settings
 
-H, W = 96, 128
+H, W = 480, 640  # the simulated camera's width: a pair must be 64 px apart (DMIM)
 TABLE = (150, 150, 145)
 SHIRT = (200, 40, 40)
 
@@ -53,8 +53,8 @@ class ToyShirtCell:
         )
 
     def _box(self) -> tuple[int, int, int, int]:
-        h = round(60 * np.sqrt(self.spread))
-        w = round(80 * np.sqrt(self.spread))
+        h = round(300 * np.sqrt(self.spread))
+        w = round(400 * np.sqrt(self.spread))
         top, left = (H - h) // 2, (W - w) // 2
         return top, left, h, w
 
