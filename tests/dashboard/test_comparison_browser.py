@@ -119,14 +119,15 @@ def test_the_csst_the_matrix_picks_now_is_marked(browser, compared):
     )
     assert chosen == [[best["k"], best["l"]]]
     assert page.locator("#heatmap-all td[data-chosen] .chosen-mark").text_content() == "▲"
-    # the grasp API picks the same CSST when every type is among the candidates
+    # the grasp API picks the same CSST when every type is among the candidates (two of
+    # each, far enough apart to be a pair: DMIM's 64 px)
     candidates = {
         "crossings": [
-            {"type": t, "x": 10.0 * i, "y": 5.0 * i, "w": 4, "h": 4}
+            {"type": t, "x": 100.0 * i, "y": 50.0 * i, "w": 4, "h": 4}
             for i, t in enumerate(["shoulder", "shoulder", "bottom_hem", "bottom_hem", "neck_point", "neck_point"])
         ],
         "segments": [
-            {"type": t, "x1": 100 + 20 * i, "y1": 50.0, "x2": 110 + 20 * i, "y2": 60.0}
+            {"type": t, "x1": 100 + 100 * i, "y1": 500.0, "x2": 110 + 100 * i, "y2": 510.0}
             for i, t in enumerate(["solid", "solid", "dotted", "dotted", "neckline", "neckline"])
         ],
     }  # fmt: skip

@@ -40,7 +40,14 @@ def _robot(client, n: int, png: bytes, statuses: list, acknowledged: dict) -> No
         for index in range(1, rng.randint(1, 5) + 1):
             candidates = {
                 "segments": [
-                    {"type": rng.choice(["solid", "dotted"]), "x1": i, "y1": 0, "x2": i, "y2": 9}
+                    # 80 px apart: a pair must be 64 px apart (DMIM)
+                    {
+                        "type": rng.choice(["solid", "dotted"]),
+                        "x1": 80 * i,
+                        "y1": 0,
+                        "x2": 80 * i,
+                        "y2": 9,
+                    }
                     for i in range(rng.randint(2, 8))
                 ],
                 "crossings": [{"type": "shoulder", "x": rng.uniform(0, 500), "y": 3.0}],
