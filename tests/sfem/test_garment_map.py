@@ -124,3 +124,21 @@ def test_grasp_candidates_off_the_cloth_are_not_offered_to_dmim():
     )
     assert kept["segments"] == [seg]
     assert [(c["x"], c["y"]) for c in kept["crossings"]] == [(xi, yi)]
+
+
+def test_placing_never_brings_the_pair_under_dmims_minimum_separation():
+    from service.api.routes.grasp import place_on_garment
+    from service.api.schemas import Point
+    from service.dmim import select
+
+    garment = _map(_square(lo=14, hi=18))  # a small garment: both points would land on it
+    left = Point(x=garment.point_of(16, 2)[0], y=garment.point_of(16, 2)[1])
+    right = Point(x=garment.point_of(16, 30)[0], y=garment.point_of(16, 30)[1])
+    assert np.hypot(left.x - right.x, left.y - right.y) >= select.MIN_PAIR_SEPARATION_PX
+    fields = {"left": left, "right": right}
+    assert place_on_garment(fields, garment) == {"left": 0.0, "right": 0.0}
+    assert (fields["left"], fields["right"]) == (left, right)
+    spread = _map(_square(lo=2, hi=30))
+    fields = {"left": left, "right": right}
+    moved = place_on_garment(fields, spread)
+    assert moved["left"] > 0 and moved["right"] > 0

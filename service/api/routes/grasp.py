@@ -203,11 +203,18 @@ def on_cloth(candidates: dict, garment) -> dict:
 
 def place_on_garment(fields: dict, garment) -> dict[str, float]:
     """Move the chosen points onto the cloth (``GarmentMap.place``), left still the one with
-    the smaller x; returns how far each point moved, in image pixels."""
+    the smaller x; returns how far each point moved, in image pixels. A placement that
+    would bring the two points closer than DMIM's minimum pair separation is not made: the
+    points stay as detected (moved 0)."""
+    from service.dmim import select
+
     placed = []
     for side in ("left", "right"):
         x, y, moved = garment.place(fields[side].x, fields[side].y)
         placed.append((Point(x=x, y=y), moved))
+    (a, _), (b, _) = placed
+    if np.hypot(a.x - b.x, a.y - b.y) < select.MIN_PAIR_SEPARATION_PX:
+        return {"left": 0.0, "right": 0.0}
     placed.sort(key=lambda p: p[0].x)
     (fields["left"], left_moved), (fields["right"], right_moved) = placed
     return {"left": round(left_moved, 2), "right": round(right_moved, 2)}
