@@ -13,7 +13,6 @@ import contextlib
 import socket
 import threading
 import uuid
-from types import SimpleNamespace
 
 import httpx
 import numpy as np
@@ -23,6 +22,7 @@ from robot_client.episode import EpisodeRunner
 from robot_client.outbox import Outbox
 from robot_client.service_client import ServiceClient
 from service.db.engine import drop_schema
+from service.sfem.inference import SeamResult
 from tests.robot_client.test_episode import (
     SHIRT,
     LoopbackService,
@@ -110,7 +110,8 @@ class ToyDetector:
                 ("bottom_hem", left + 3, bottom - 2),
             )
         ]
-        return SimpleNamespace(segments=[], crossings=crossings, timing_ms={"toy": 0.0})
+        # The pipeline's own result type; no garment map, as a detector without the head.
+        return SeamResult([], crossings, image, {"toy": 0.0})
 
 
 @pytest.fixture
