@@ -384,15 +384,7 @@ def _add_clutter(
                 break
             pts.append(nxt)
         if len(pts) > 2:
-            grey = float(rng.uniform(0.03, 0.25))
-            cv2.polylines(
-                tex,
-                [np.round(to_px(np.array(pts))).astype(np.int32)],
-                False,
-                (grey, grey, grey),
-                thickness=int(rng.integers(2, 5)),
-                lineType=cv2.LINE_AA,
-            )
+            _paint_cable(tex, to_px(np.array(pts)), float(rng.uniform(0.03, 0.25)), rng)
 
 
 def _add_objects_against_garment(
@@ -433,15 +425,21 @@ def _add_objects_against_garment(
         for _ in range(int(rng.integers(15, 45))):
             heading += rng.normal(0, 0.3)
             pts.append(pts[-1] + 0.02 * np.array([np.cos(heading), np.sin(heading)]))
-        grey = float(rng.uniform(0.03, 0.2))
-        cv2.polylines(
-            tex,
-            [np.round(to_px(np.array(pts))).astype(np.int32)],
-            False,
-            (grey, grey, grey),
-            thickness=int(rng.integers(2, 5)),
-            lineType=cv2.LINE_AA,
-        )
+        _paint_cable(tex, to_px(np.array(pts)), float(rng.uniform(0.03, 0.2)), rng)
+
+
+def _paint_cable(
+    tex: np.ndarray, pts_px: np.ndarray, grey: float, rng: np.random.Generator
+) -> None:
+    """A cable through the texel points ``pts_px``: a grey anti-aliased line 2–4 texels wide."""
+    cv2.polylines(
+        tex,
+        [np.round(pts_px).astype(np.int32)],
+        False,
+        (grey, grey, grey),
+        thickness=int(rng.integers(2, 5)),
+        lineType=cv2.LINE_AA,
+    )
 
 
 def _distance_to_polygon(point: np.ndarray, polygon: np.ndarray) -> float:

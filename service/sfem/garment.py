@@ -14,6 +14,7 @@ one that had to be moved.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 from scipy.ndimage import distance_transform_edt, label
@@ -82,12 +83,12 @@ class GarmentMap:
     def contains(self, x: float, y: float) -> bool:
         return bool(self.mask[self.cell_of(x, y)])
 
-    def place(self, x: float, y: float) -> tuple[float, float, float]:
-        """(x', y', moved): the point itself when it has cloth around it, else the centre of
-        the nearest cell that has (at least ``PLACE_INSET_CELLS``; any garment cell on a
-        garment too thin for that). An empty map leaves the point as it is (moved 0)."""
+    @cached_property
+    def _targets(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Where ``place`` puts points, and for every cell the nearest such cell (rows, cols);
+        None when there is none. Computed once per map: both points of a pair share it."""
         if not self.mask.any():
-            return float(x), float(y), 0.0
+            return None
         h, w = self.mask.shape
         xs, _ = self.point_of(0, np.arange(w))
         _, ys = self.point_of(np.arange(h), 0)
@@ -99,11 +100,21 @@ class GarmentMap:
         if not target.any():
             target = self.mask & in_image
         if not target.any():
+            return None
+        # The nearest target cell: the distance transform of its complement, with indices.
+        _, (rows, cols) = distance_transform_edt(~target, return_indices=True)
+        return target, rows, cols
+
+    def place(self, x: float, y: float) -> tuple[float, float, float]:
+        """(x', y', moved): the point itself when it has cloth around it, else the centre of
+        the nearest cell that has (at least ``PLACE_INSET_CELLS``; any garment cell on a
+        garment too thin for that). An empty map leaves the point as it is (moved 0)."""
+        targets = self._targets
+        if targets is None:
             return float(x), float(y), 0.0
+        target, rows, cols = targets
         row, col = self.cell_of(x, y)
         if target[row, col]:
             return float(x), float(y), 0.0
-        # The nearest target cell: the distance transform of its complement, with indices.
-        _, (rows, cols) = distance_transform_edt(~target, return_indices=True)
         nx, ny = self.point_of(int(rows[row, col]), int(cols[row, col]))
         return nx, ny, float(np.hypot(nx - x, ny - y))
