@@ -142,3 +142,13 @@ def test_placing_never_brings_the_pair_under_dmims_minimum_separation():
     fields = {"left": left, "right": right}
     moved = place_on_garment(fields, spread)
     assert moved["left"] > 0 and moved["right"] > 0
+
+
+@pytest.mark.parametrize("value", [0.0, 1.0, 1.5, -0.2])
+def test_a_grasp_garment_threshold_outside_0_1_is_refused(value, tmp_path):
+    from pydantic import ValidationError
+
+    from service.settings import Settings
+
+    with pytest.raises(ValidationError, match="grasp_garment_threshold"):
+        Settings(data_dir=tmp_path, grasp_garment_threshold=value)

@@ -167,9 +167,11 @@ async def grasp(request: Request) -> GraspResponse:
             timing["total"] = (time.perf_counter() - start) * 1000.0
             return GraspResponse(**fields, candidates={}, timing_ms=timing)
         candidates, timing, garment = await detect_for_policy(request, image, policy)
-        if garment is not None:
-            garment = garment.at(request.app.state.settings.grasp_garment_threshold)
-            candidates = on_cloth(candidates, garment)
+        if garment is not None:  # array work: in the thread pool, off the event loop
+            garment = await run_in_threadpool(
+                garment.at, request.app.state.settings.grasp_garment_threshold
+            )
+            candidates = await run_in_threadpool(on_cloth, candidates, garment)
     else:
         raise Problem(
             415,
@@ -182,7 +184,7 @@ async def grasp(request: Request) -> GraspResponse:
         request, lambda session: decide(session, policy, candidates, seed, attribution)
     )
     if garment is not None:
-        fields["moved_px"] = place_on_garment(fields, garment)
+        fields["moved_px"] = await run_in_threadpool(place_on_garment, fields, garment)
     request.app.state.metrics.grasps.labels(policy).inc()
     timing = {**timing, **decision_timing, "total": (time.perf_counter() - start) * 1000.0}
     return GraspResponse(**fields, candidates=candidates, timing_ms=timing)
