@@ -15,10 +15,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
-import shlex
 import sys
 from pathlib import Path
+
+from robot_client.cli.options import (
+    add_cell_and_service,
+    command_line,
+    configure_logging,
+    require_at_least,
+)
 
 
 def register(subparsers) -> None:
@@ -27,8 +32,9 @@ def register(subparsers) -> None:
         help="scripted demonstrations on the simulated cell (the U_init prior)",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    parser.add_argument("--cell", type=Path, required=True, help="a simulated cell's config")
-    parser.add_argument("--service", required=True, help="the service's base URL")
+    add_cell_and_service(
+        parser, cell_help="a simulated cell's config", timeout_s=60.0, service_wait=False
+    )
     parser.add_argument("--per-csst", type=int, default=10, help="demonstrations per CSST (M)")
     parser.add_argument("--steps", type=int, default=5, help="steps per demonstration (T)")
     parser.add_argument("--out", type=Path, required=True, help="folder for results and card.json")
@@ -40,8 +46,6 @@ def register(subparsers) -> None:
         default=20,
         help="further Randomize tries for a pair of the CSST to show before it counts as unseen",
     )
-    parser.add_argument("--api-key", help="X-API-Key for the service's writes (none: no key)")
-    parser.add_argument("--timeout", type=float, default=60.0, help="per-request timeout, seconds")
     parser.set_defaults(handler=run)
 
 
@@ -56,14 +60,14 @@ def run(args: argparse.Namespace) -> int:
     from robot_client.outbox import OutboxError
     from robot_client.service_client import ServiceClient, ServiceError
 
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    logging.getLogger("httpx").setLevel(logging.WARNING)
+    configure_logging()
     try:
         cssts = demo.parse_cssts(args.cssts)
-        for name, value in (("--per-csst", args.per_csst), ("--steps", args.steps),
-                            ("--max-randomize", args.max_randomize)):  # fmt: skip
-            if value < 1:
-                raise ValueError(f"{name} must be at least 1")
+        require_at_least(
+            ("--per-csst", args.per_csst, 1),
+            ("--steps", args.steps, 1),
+            ("--max-randomize", args.max_randomize, 1),
+        )
         config = load_cell_config(args.cell)
         if config.backend != "sim":
             raise ValueError(
@@ -135,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
     scores = {(e["k"], e["l"]): e for e in matrix["entries"]}
     card = {
         "what": "U_init: scripted demonstrations on the simulated cell (paper, Sec. V-B-2)",
-        "command": "sis-robot " + " ".join(shlex.quote(a) for a in args.argv),
+        "command": command_line(args),
         "export_command": f"sis db export-trials trials.json --source human --cell {config.name}",
         "cell": config.name,
         "seed": args.seed,

@@ -11,10 +11,15 @@ trials are kept), 2 for options or files that cannot be used.
 from __future__ import annotations
 
 import argparse
-import logging
-import shlex
 import sys
 from pathlib import Path
+
+from robot_client.cli.options import (
+    add_cell_and_service,
+    command_line,
+    configure_logging,
+    require_at_least,
+)
 
 
 def register(subparsers) -> None:
@@ -23,8 +28,7 @@ def register(subparsers) -> None:
         help="evaluate configurations (ablations, baselines) and write the report",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    parser.add_argument("--cell", type=Path, required=True, help="cell config (.toml or .json)")
-    parser.add_argument("--service", required=True, help="the service's base URL")
+    add_cell_and_service(parser, timeout_s=60.0)
     parser.add_argument(
         "--configs",
         required=True,
@@ -47,14 +51,6 @@ def register(subparsers) -> None:
     parser.add_argument(
         "--ray", metavar="ADDRESS", help="run the trials as tasks of this Ray cluster"
     )
-    parser.add_argument("--api-key", help="X-API-Key for the service's writes (none: no key)")
-    parser.add_argument("--timeout", type=float, default=60.0, help="per-request timeout, seconds")
-    parser.add_argument(
-        "--service-wait",
-        type=float,
-        default=600.0,
-        help="seconds to wait for a service that is gone",
-    )
     parser.add_argument(
         "--report-only", action="store_true", help="write the report from the finished trials"
     )
@@ -71,14 +67,12 @@ def run(args: argparse.Namespace) -> int:
     from robot_client.outbox import OutboxError
     from robot_client.service_client import ServiceClient, ServiceError
 
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    logging.getLogger("httpx").setLevel(logging.WARNING)
+    configure_logging()
     try:
         configs = ev.parse_configs(args.configs)
-        for name, value, least in (("--trials", args.trials, 1), ("--steps", args.steps, 1),
-                                   ("--workers", args.workers, 1)):  # fmt: skip
-            if value < least:
-                raise ValueError(f"{name} must be at least {least}")
+        require_at_least(
+            ("--trials", args.trials, 1), ("--steps", args.steps, 1), ("--workers", args.workers, 1)
+        )
         if args.steps > 20:
             raise ValueError("--steps must be at most 20 (the service's max_steps)")
         if args.ray and args.workers > 1:
@@ -99,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
         "steps": args.steps,
         "seed": args.seed,
     }
-    command = "sis-robot " + " ".join(shlex.quote(a) for a in args.argv)
+    command = command_line(args)
     about = {
         "cell": f"{args.cell} (name {config.name!r}, backend {config.backend})",
         "trials per configuration": args.trials,

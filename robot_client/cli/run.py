@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import sys
 from pathlib import Path
 
+from robot_client.cli.options import add_cell_and_service, configure_logging
 from sis_contract.policies import SERVED_POLICIES as POLICIES
 
 
@@ -27,10 +27,8 @@ def register(subparsers) -> None:
         help="run trials of the episode loop",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    parser.add_argument("--cell", type=Path, required=True, help="cell config (.toml or .json)")
-    parser.add_argument("--service", required=True, help="the service's base URL")
+    add_cell_and_service(parser, timeout_s=30.0)
     parser.add_argument("--trials", type=int, required=True, help="number of trials")
-    parser.add_argument("--api-key", help="X-API-Key for the service's writes (none: no key)")
     parser.add_argument(
         "--policy",
         default="sis",
@@ -53,13 +51,6 @@ def register(subparsers) -> None:
     parser.add_argument(
         "--seed", type=int, help="seed of the Randomize grasp choice (none: random)"
     )
-    parser.add_argument(
-        "--service-wait",
-        type=float,
-        default=600.0,
-        help="seconds to wait for a service that is gone",
-    )
-    parser.add_argument("--timeout", type=float, default=30.0, help="per-request timeout, seconds")
     parser.add_argument(
         "--oracle-seams",
         action="store_true",
@@ -182,8 +173,7 @@ def run(args: argparse.Namespace) -> int:
     from robot_client.outbox import Outbox, OutboxError
     from robot_client.service_client import ServiceClient, ServiceError
 
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    logging.getLogger("httpx").setLevel(logging.WARNING)  # one line per request drowns the progress
+    configure_logging()  # (httpx's line per request would drown the progress bar)
     if args.trials < 1:
         print("error: --trials must be at least 1", file=sys.stderr)
         return 2
