@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Literal
+from typing import Literal, Self
 
 from pydantic import BaseModel, Field, model_validator
 
@@ -43,28 +43,48 @@ class DetectorConfig(BaseModel):
         return self.num_classes + 4
 
 
-class ModelCard(BaseModel):
-    """``card.json`` beside every trained model: what it detects and how to feed it."""
+class _Card(BaseModel):
+    """What every detector's ``card.json`` holds: the input, the files, the data, the date."""
 
-    format: Literal["sis-detector"] = "sis-detector"
     version: Literal[1] = 1
-    task: Literal["sle", "scd1", "scd2"]
-    class_names: list[str]
-    config: DetectorConfig
     imgsz: int = Field(gt=0, description="Square letterboxed input size in pixels")
-    lambda_thres: float = Field(description="Algorithm 1's threshold the SLE targets used")
+    lambda_thres: float = Field(description="Algorithm 1's threshold in input pixels")
     input: str = "RGB, float32 in [0, 1], NCHW, letterboxed with grey (114) padding"
     onnx_file: str = "model.onnx"
     checkpoint_file: str = "checkpoint.pt"
+    seam_map_source: str | None = Field(None, description="SCD2 only: 'ground_truth' or an SLE")
     dataset: str = ""
     train_images: int = 0
     val_images: int = 0
     epochs: int = 0
-    best_val_loss: float | None = None
     onnx_max_abs_diff: float | None = Field(None, description="onnxruntime vs torch at export")
-    score_threshold: float = Field(0.3, ge=0, le=1, description="Decoding's minimum confidence")
-    seam_map_source: str | None = Field(None, description="SCD2 only: 'ground_truth' or an SLE")
     created_at: datetime = Field(default_factory=lambda: datetime.now(UTC))
+
+    def save(self, folder: Path) -> Path:
+        path = Path(folder) / "card.json"
+        atomic_write_text(path, self.model_dump_json(indent=2) + "\n")
+        return path
+
+    @classmethod
+    def load(cls, folder: Path) -> Self:
+        path = Path(folder) / "card.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"model card not found: {path}")
+        try:
+            return cls.model_validate_json(path.read_bytes())
+        except ValueError as exc:
+            raise ValueError(f"invalid model card {path}: {exc}") from exc
+
+
+class ModelCard(_Card):
+    """``card.json`` beside every trained box detector: what it detects and how to feed it."""
+
+    format: Literal["sis-detector"] = "sis-detector"
+    task: Literal["sle", "scd1", "scd2"]
+    class_names: list[str]
+    config: DetectorConfig
+    best_val_loss: float | None = None
+    score_threshold: float = Field(0.3, ge=0, le=1, description="Decoding's minimum confidence")
 
     @model_validator(mode="after")
     def _one_name_per_class(self) -> ModelCard:
@@ -73,21 +93,6 @@ class ModelCard(BaseModel):
                 f"{len(self.class_names)} class names for {self.config.num_classes} classes"
             )
         return self
-
-    def save(self, folder: Path) -> Path:
-        path = Path(folder) / "card.json"
-        atomic_write_text(path, self.model_dump_json(indent=2))
-        return path
-
-    @classmethod
-    def load(cls, folder: Path) -> ModelCard:
-        path = Path(folder) / "card.json"
-        if not path.is_file():
-            raise FileNotFoundError(f"model card not found: {path}")
-        try:
-            return cls.model_validate_json(path.read_text())
-        except ValueError as exc:
-            raise ValueError(f"invalid model card {path}: {exc}") from exc
 
 
 # --- dense models ----------------------------------------------------------------------
@@ -122,20 +127,14 @@ class DenseConfig(BaseModel):
 DenseTask = Literal["sle+scd1", "scd2"]
 
 
-class DenseModelCard(BaseModel):
+class DenseModelCard(_Card):
     """``card.json`` of a dense model folder: what it predicts, how to feed it, what it measured."""
 
     format: Literal["sis-dense-detector"] = "sis-dense-detector"
-    version: Literal[1] = 1
     task: DenseTask
     seam_types: list[str]
     crossing_types: list[str]
     config: DenseConfig
-    imgsz: int = Field(gt=0, description="Square letterboxed input size in pixels")
-    lambda_thres: float = Field(description="Algorithm 1's threshold in input pixels")
-    input: str = "RGB, float32 in [0, 1], NCHW, letterboxed with grey (114) padding"
-    onnx_file: str = "model.onnx"
-    checkpoint_file: str = "checkpoint.pt"
     seam_threshold: float = Field(0.5, gt=0, lt=1, description="Seam probability of a seam pixel")
     crossing_threshold: float = Field(0.3, gt=0, lt=1, description="Minimum crossing confidence")
     min_segment_px: float = Field(8.0, ge=0, description="Shortest segment kept, input pixels")
@@ -144,35 +143,18 @@ class DenseModelCard(BaseModel):
     garment_threshold: float = Field(
         0.5, gt=0, lt=1, description="Garment probability below which detections are dropped"
     )
-    seam_map_source: str | None = Field(None, description="SCD2: 'ground_truth' or an SLE folder")
-    dataset: str = ""
     data_command: str = ""
     train_command: str = ""
     seed: int = 0
-    train_images: int = 0
-    val_images: int = 0
-    epochs: int = 0
     best_epoch: int | None = None
     train_seconds: float = 0.0
     threads: int = 0
     best_val_score: float | None = None
-    onnx_max_abs_diff: float | None = None
     files_sha256: dict[str, str] = Field(default_factory=dict)
     init_from: dict | None = Field(
         None, description="The model this one was fine-tuned from, and how that was trained"
     )
     metrics: dict = Field(default_factory=dict, description="Evaluations, by dataset name")
-    created_at: datetime = Field(default_factory=lambda: datetime.now(UTC))
-
-    def save(self, folder: Path) -> Path:
-        path = Path(folder) / "card.json"
-        atomic_write_text(path, self.model_dump_json(indent=2) + "\n")
-        return path
-
-    @classmethod
-    def load(cls, folder: Path) -> DenseModelCard:
-        path = Path(folder) / "card.json"
-        return cls.model_validate_json(path.read_bytes())
 
 
 def is_dense_folder(folder: Path) -> bool:
