@@ -158,6 +158,16 @@ class ThreadedExecutor:
             raise MotionError(f"{name} failed while streaming: {exc}") from exc
 
 
+def _table_point(point) -> np.ndarray:
+    """A table point as (x, y, z): an (x, y) is on the table surface (z = 0)."""
+    p = np.asarray(point, dtype=float).ravel()
+    if p.shape == (2,):
+        p = np.append(p, 0.0)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise ValueError(f"a table point is a finite (x, y) or (x, y, z), got {point!r}")
+    return p
+
+
 def _halt_quietly(arm: Arm) -> None:
     try:
         arm.halt()
@@ -323,6 +333,17 @@ class Cell:
             left_t, right_t = self.table_points(left_px, right_px)
         except Exception as exc:
             return StepOutcome("motion_failure", f"cannot map the grasp pixels to the table: {exc}")
+        return self.grasp_and_fling_at(left_t, right_t)
+
+    def grasp_and_fling_at(self, left_table, right_table) -> StepOutcome:
+        """Grasp&Fling at two table points ((x, y), or (x, y, z) on the table surface),
+        the one with the smaller x for the left arm; never raises."""
+        try:
+            left_t, right_t = (_table_point(p) for p in (left_table, right_table))
+        except ValueError as exc:
+            return StepOutcome("motion_failure", str(exc))
+        if left_t[0] > right_t[0]:
+            left_t, right_t = right_t, left_t
         points = {"left_table": tuple(left_t.tolist()), "right_table": tuple(right_t.tolist())}
         try:
             self._phase("motion_failure", "approach", self._approach, left_t, right_t)
@@ -354,6 +375,24 @@ class Cell:
             point = self.calibration.pixel_to_table(float(grasp_px[0]), float(grasp_px[1]))
         except Exception as exc:
             return StepOutcome("motion_failure", f"cannot map the grasp pixel to the table: {exc}")
+        return self.randomize_at(point)
+
+    def randomize_at(
+        self, grasp_table, release_xy=None, lift_height_m: float | None = None
+    ) -> StepOutcome:
+        """Randomize at a table point ((x, y), or (x, y, z) on the table surface); never raises.
+
+        ``release_xy`` and ``lift_height_m`` replace, for this drop, the cell's release
+        point (``randomize_release_xy``) and ``RandomizeParams.lift_height_m``.
+        """
+        try:
+            point = _table_point(grasp_table)
+        except ValueError as exc:
+            return StepOutcome("motion_failure", str(exc))
+        params = self.params.randomize
+        if lift_height_m is not None:
+            params = params.model_copy(update={"lift_height_m": float(lift_height_m)})
+        release = self.randomize_release_xy if release_xy is None else release_xy
         left, right = self._positions()
         use_left = abs(point[0] - left[0]) <= abs(point[0] - right[0])
         side: Literal["left", "right"] = "left" if use_left else "right"
@@ -367,10 +406,10 @@ class Cell:
                 plan_randomize,
                 arm_start,
                 point,
-                self.params.randomize,
+                params,
                 self.dt,
                 self.approach,
-                self.randomize_release_xy,
+                release,
             )
             self._phase(
                 "motion_failure",

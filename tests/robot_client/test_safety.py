@@ -380,6 +380,25 @@ def test_randomize_uses_the_nearer_arm_and_releases_at_0_78_m():
     assert not cell.right_gripper.is_holding()
 
 
+def test_randomize_at_a_table_point_takes_this_drop_s_height_and_release_point():
+    cell, _, right = make_cell(randomize_release_xy=(0.7, 0.5))
+    outcome = cell.randomize_at((0.8, 0.4), release_xy=(0.65, 0.55), lift_height_m=0.7)
+    assert outcome.ok, outcome.detail
+    assert outcome.right_table == pytest.approx((0.8, 0.4, 0.0))
+    top = right.path()[np.argmax(right.path()[:, 2])]
+    np.testing.assert_allclose(top, [0.65, 0.55, 0.7])
+    assert cell.randomize_at((0.8, np.nan)).outcome == "motion_failure"
+
+
+def test_grasp_and_fling_at_table_points_gives_the_smaller_x_to_the_left_arm():
+    cell, _, _ = make_cell()
+    outcome = cell.grasp_and_fling_at((0.75, 0.42), (0.45, 0.40))
+    assert outcome.ok, outcome.detail
+    assert outcome.left_table == pytest.approx((0.45, 0.40, 0.0))
+    assert outcome.right_table == pytest.approx((0.75, 0.42, 0.0))
+    assert cell.grasp_and_fling_at((0.4, 0.4, 0.0, 1.0), (0.7, 0.4)).outcome == "motion_failure"
+
+
 def test_randomize_grasping_nothing_is_a_grasp_failure():
     cell, _, _ = make_cell(grips=(False, False))
     assert cell.randomize((300, 300)).outcome == "grasp_failure"
