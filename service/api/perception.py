@@ -9,9 +9,10 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 from fastapi import Request
 from fastapi.concurrency import run_in_threadpool
-from starlette.datastructures import UploadFile
+from starlette.datastructures import FormData, UploadFile
 from starlette.exceptions import HTTPException
 from starlette.formparsers import MultiPartException
 
@@ -19,11 +20,8 @@ from service.api.problems import Problem
 from service.imageio import ImageError, decode_rgb
 
 
-async def read_image_form(
-    request: Request, field: str = "image", extra_fields: tuple[str, ...] = ()
-) -> tuple:
-    """The decoded RGB image of a multipart upload and its extra text fields."""
-    settings = request.app.state.settings
+async def read_upload(request: Request, field: str = "image") -> tuple[bytes, FormData]:
+    """The bytes of a multipart upload's image ``field`` and the parsed form; nothing decoded."""
     try:
         form = await request.form(max_files=4, max_fields=32)
     except MultiPartException as exc:
@@ -42,13 +40,22 @@ async def read_image_form(
             f"multipart field {field!r} with an image file is required",
             "invalid-request",
         )
-    data = await upload.read()
-    try:  # decoding a large image takes a while: off the event loop
-        image = await run_in_threadpool(decode_rgb, data, settings.max_image_pixels)
+    return await upload.read(), form
+
+
+def decode_upload(data: bytes, max_pixels: int) -> np.ndarray:
+    """The RGB image of uploaded bytes (``imageio.decode_rgb``); a refusal is a Problem.
+    CPU work: call it in the thread pool."""
+    try:
+        return decode_rgb(data, max_pixels)
     except ImageError as exc:
         raise Problem(exc.status, "Unusable image", str(exc), "unusable-image") from None
+
+
+def text_fields(form: FormData, names: tuple[str, ...]) -> dict[str, str | None]:
+    """The text fields ``names`` of a form (None where absent); a file or a NUL is refused."""
     values = {}
-    for name in extra_fields:
+    for name in names:
         value = form.get(name)
         if isinstance(value, UploadFile):
             raise Problem(
@@ -65,7 +72,19 @@ async def read_image_form(
                 "invalid-request",
             )
         values[name] = value
-    return image, values
+    return values
+
+
+async def read_image_form(
+    request: Request, field: str = "image", extra_fields: tuple[str, ...] = ()
+) -> tuple:
+    """The decoded RGB image of a multipart upload and its extra text fields."""
+    data, form = await read_upload(request, field)
+    # decoding a large image takes a while: off the event loop
+    image = await run_in_threadpool(
+        decode_upload, data, request.app.state.settings.max_image_pixels
+    )
+    return image, text_fields(form, extra_fields)
 
 
 def _pipeline(request: Request):
@@ -88,20 +107,28 @@ def _pipeline(request: Request):
     return pipeline
 
 
-async def detect(request: Request, image, crossings_only: bool = False):
+def detect_now(request: Request, image, crossings_only: bool = False):
+    """``SeamPipeline.detect`` on the image, in the calling thread (a worker thread: the
+    detectors are CPU-bound); a missing model is a 503, an unreadable array a 422."""
     from service.sfem.inference import InvalidImage, ModelsNotLoaded
 
     pipeline = _pipeline(request)
     try:
-        return await run_in_threadpool(pipeline.detect, image, crossings_only)
+        return pipeline.detect(image, crossings_only)
     except ModelsNotLoaded as exc:
         raise Problem(503, "Detector not available", str(exc), "detector-not-available") from None
     except InvalidImage as exc:
         raise Problem(422, "Unusable image", str(exc), "unusable-image") from None
 
 
-async def detect_for_policy(request: Request, image, policy: str) -> tuple[dict, dict, Any]:
-    """The candidates, the timing and the garment map (``sfem.garment``, or None) of an image."""
-    result = await detect(request, image, crossings_only=policy == "sis-no-seams")
+async def detect(request: Request, image, crossings_only: bool = False):
+    """``detect_now`` in the thread pool, so the event loop keeps serving."""
+    return await run_in_threadpool(detect_now, request, image, crossings_only)
+
+
+def detect_for_policy(request: Request, image, policy: str) -> tuple[dict, dict, Any]:
+    """The candidates, the timing and the garment map (``sfem.garment``, or None) of an
+    image, in the calling thread (``detect_now``)."""
+    result = detect_now(request, image, crossings_only=policy == "sis-no-seams")
     candidates = {"segments": result.segments, "crossings": result.crossings}
     return candidates, dict(result.timing_ms), result.garment

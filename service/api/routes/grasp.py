@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
+from starlette.datastructures import FormData
 
 from service.api.deps import WriteRole, in_session
-from service.api.perception import detect_for_policy, read_image_form
+from service.api.perception import decode_upload, detect_for_policy, read_upload, text_fields
 from service.api.problems import Problem, validation_problem
 from service.api.routes.coverage import _background
 from service.api.schemas import SEED_MAX, GraspRequest, GraspResponse, Point
@@ -139,19 +141,11 @@ async def grasp(request: Request) -> GraspResponse:
                 "invalid-request",
             )
     elif content_type == "multipart/form-data":
-        image, form = await read_image_form(
-            request, extra_fields=("policy", "cell", "garment_id", "seed")
-        )
-        policy = form.get("policy") or "sis"
-        if policy not in SERVED_POLICIES:
-            raise Problem(
-                422,
-                "Invalid request",
-                f"unknown policy {policy!r}; use {', '.join(SERVED_POLICIES)}",
-                "invalid-request",
-            )
-        seed = _int_or_none(form.get("seed"))
-        if policy in MASK_POLICIES:  # no detector, no matrix: the garment mask alone
+        data, form = await read_upload(request)
+        # One trip through the thread pool for the CPU part: decoding, the checks of the
+        # fields, detection and the garment map's work, in the order a refusal is chosen.
+        policy, seed, image, detected = await run_in_threadpool(analyse_upload, request, data, form)
+        if detected is None:  # a mask policy: no detector, no matrix, the garment mask alone
             settings = request.app.state.settings
             cell = form.get("cell") or None
             background, version = await in_session(
@@ -166,12 +160,7 @@ async def grasp(request: Request) -> GraspResponse:
             request.app.state.metrics.grasps.labels(policy).inc()
             timing["total"] = (time.perf_counter() - start) * 1000.0
             return GraspResponse(**fields, candidates={}, timing_ms=timing)
-        candidates, timing, garment = await detect_for_policy(request, image, policy)
-        if garment is not None:  # array work: in the thread pool, off the event loop
-            garment = await run_in_threadpool(
-                garment.at, request.app.state.settings.grasp_garment_threshold
-            )
-            candidates = await run_in_threadpool(on_cloth, candidates, garment)
+        candidates, timing, garment = detected
     else:
         raise Problem(
             415,
@@ -180,14 +169,45 @@ async def grasp(request: Request) -> GraspResponse:
             "unsupported-media-type",
         )
     attribution = request.app.state.settings.default_attribution
-    fields, decision_timing = await in_session(
-        request, lambda session: decide(session, policy, candidates, seed, attribution)
-    )
-    if garment is not None:
-        fields["moved_px"] = await run_in_threadpool(place_on_garment, fields, garment)
+
+    def decide_and_place(session) -> tuple[dict, dict]:
+        fields, decision_timing = decide(session, policy, candidates, seed, attribution)
+        if garment is not None:  # array work, in the same worker thread
+            fields["moved_px"] = place_on_garment(fields, garment)
+        return fields, decision_timing
+
+    fields, decision_timing = await in_session(request, decide_and_place)
     request.app.state.metrics.grasps.labels(policy).inc()
     timing = {**timing, **decision_timing, "total": (time.perf_counter() - start) * 1000.0}
     return GraspResponse(**fields, candidates=candidates, timing_ms=timing)
+
+
+def analyse_upload(
+    request: Request, data: bytes, form: FormData
+) -> tuple[str, int | None, np.ndarray, Any]:
+    """The CPU part of an image request, in a worker thread: the image decoded, the form's
+    fields checked, and for a detector policy the candidates, the timing and the garment map
+    (thresholded at ``grasp_garment_threshold``, the candidates kept on the cloth); None in
+    their place for a mask policy."""
+    settings = request.app.state.settings
+    image = decode_upload(data, settings.max_image_pixels)
+    values = text_fields(form, ("policy", "cell", "garment_id", "seed"))
+    policy = values["policy"] or "sis"
+    if policy not in SERVED_POLICIES:
+        raise Problem(
+            422,
+            "Invalid request",
+            f"unknown policy {policy!r}; use {', '.join(SERVED_POLICIES)}",
+            "invalid-request",
+        )
+    seed = _int_or_none(values["seed"])
+    if policy in MASK_POLICIES:
+        return policy, seed, image, None
+    candidates, timing, garment = detect_for_policy(request, image, policy)
+    if garment is not None:
+        garment = garment.at(settings.grasp_garment_threshold)
+        candidates = on_cloth(candidates, garment)
+    return policy, seed, image, (candidates, timing, garment)
 
 
 def on_cloth(candidates: dict, garment) -> dict:
