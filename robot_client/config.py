@@ -281,27 +281,5 @@ def _build_sim(config: CellConfig) -> Cell:
         if config.calibration is not None
         else sim.calibration()
     )
-    devices = {
-        "left_arm": sim.left_arm,
-        "right_arm": sim.right_arm,
-        "left_gripper": sim.left_gripper,
-        "right_gripper": sim.right_gripper,
-        "left_ft": sim.left_ft,
-        "right_ft": sim.right_ft,
-        "camera": sim.camera,
-        "calibration": calibration,
-        "executor": sim.world,
-    }
-    world = sim.world.config
-    centre = world.table_center
-    return _cell(
-        config,
-        devices,
-        ground_truth=sim.ground_truth,
-        flat_image=sim.flat_image,
-        empty_table=sim.empty_table_image,
-        settle=sim.world.settle,
-        # the world's own choices: release over the table centre, stretch behind it
-        randomize_release_xy=tuple(centre.tolist()),
-        fling_start_xy=(float(centre[0]), float(centre[1] - world.fling_start_back_m)),
-    )
+    # the world's own choices: release over the table centre, stretch behind it
+    return _cell(config, {**sim.devices(), "calibration": calibration}, **sim.cell_options())

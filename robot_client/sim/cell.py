@@ -1,18 +1,29 @@
 """The simulated cell's devices: the ``robot_client.devices`` protocols on one ``SimWorld``.
 
-``SimCell`` builds a world for one garment and exposes the two arms, two grippers, two
-wrist F/T sensors and the overhead camera that ``robot_client.cell.Cell`` composes, plus
-the world itself as the cell's ``DualArmExecutor``, a calibration derived from the
-camera, the ground-truth seams of the current view (for the episode loop's fallback when
-no detector is loaded) and a render of the flattened garment (its goal pose). Arm moves
-step the physics as the real arms would move the fabric; a gripper closes on the fabric
-under it; the F/T sensors read the constraint force at the grasped vertex.
+``SimCell`` builds a world for one garment (or takes an existing one, ``SimCell.around``)
+and exposes the two arms, two grippers, two wrist F/T sensors and the overhead camera that
+``robot_client.cell.Cell`` composes, plus the world itself as the cell's
+``DualArmExecutor``, a calibration derived from the camera, the ground-truth seams of the
+current view (for the episode loop's fallback when no detector is loaded) and a render of
+the flattened garment (its goal pose). Arm moves step the physics as the real arms would
+move the fabric; a gripper closes on the fabric under it; the F/T sensors read the
+constraint force at the grasped vertex.
+
+The primitives are the real cell's: ``SimCell.cell`` composes a ``Cell`` on these devices,
+and ``SimCell.fling`` and ``SimCell.crumple`` run its Grasp&Fling and its Randomize on the
+world at table points. What only a simulator can do is done by the devices: a gripper can
+be told to take one given vertex at its next grip (a fling from the hidden true shoulders),
+and to turn the garment hanging from it about the vertical before it opens (the wrist's
+orientation, one of Randomize's sources of variety); the grasp and release noise of
+``SimWorldConfig`` are drawn by the grippers.
 """
 
 from __future__ import annotations
 
+import math
 import time
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -20,9 +31,33 @@ from pydantic import BaseModel, ConfigDict, Field
 from robot_client.calibration import Calibration, fit_homography
 from robot_client.devices import Wrench
 from robot_client.motion import DualArmTrajectory
+from robot_client.params import FlingParams, RandomizeParams
 from robot_client.sim.engine import PbdParams
 from robot_client.sim.garments import GarmentKind, GarmentSpec
 from robot_client.sim.world import Side, SimWorld, SimWorldConfig
+
+if TYPE_CHECKING:
+    from robot_client.cell import Cell
+
+
+@dataclass(frozen=True)
+class RandomizeResult:
+    ncov: float
+    repeats: int  # drops made
+    reached: bool  # ncov fell below the threshold within max_repeats
+
+
+@dataclass(frozen=True)
+class FlingResult:
+    """The outcome of one Grasp&Fling, in the step outcomes of the API."""
+
+    outcome: Literal["ok", "grasp_failure", "motion_failure", "release_failure"]
+    ncov: float
+    detail: str = ""
+    stretch_reason: str | None = None
+    width_m: float | None = None
+    settled: bool = False
+    fling_shift_m: tuple[float, float] | None = None
 
 
 class SimCellConfig(BaseModel):
@@ -87,13 +122,24 @@ class SimArm:
 
 
 class SimGripper:
-    """A gripper that pinches the top fabric under the tool point when it closes."""
+    """A gripper that pinches the top fabric under the tool point when it closes.
+
+    It closes ``grasp_noise_m`` off its axis and opens with the release noise of
+    ``SimWorldConfig``, both drawn from ``rng`` (the world's own when None). Two sim-only
+    affordances act once: ``next_vertex``, the vertex the next grip takes whatever lies
+    over it (the gripper stays where it is and holds it at its offset), and
+    ``next_release_turn``, an angle by which the garment hanging from this gripper alone
+    is turned about the vertical through it before the next opening.
+    """
 
     def __init__(self, world: SimWorld, side: Side) -> None:
         self.world = world
         self.side = side
         self.name = f"sim-{side}-gripper"
         self.last_grasp = None
+        self.rng: np.random.Generator | None = None
+        self.next_vertex: int | None = None
+        self.next_release_turn: float | None = None
 
     # The simulated hand holds no session: it is ready from construction on.
     is_connected = True
@@ -105,12 +151,20 @@ class SimGripper:
         """Nothing to release (the fingers stay as they are)."""
 
     def release(self) -> None:
-        self.world.release(self.side)
+        turn, self.next_release_turn = self.next_release_turn, None
+        other = "right" if self.side == "left" else "left"
+        if turn is not None and self.world.holding(self.side) and not self.world.holding(other):
+            self.world.turn_about_gripper(self.side, turn)
+        self.world.release(self.side, self.rng)
 
     def grip(self) -> bool:
         if self.world.holding(self.side):
             return True
-        self.last_grasp = self.world.grasp(self.side)
+        vertex, self.next_vertex = self.next_vertex, None
+        if vertex is None:
+            self.last_grasp = self.world.grasp(self.side, rng=self.rng, noise=True)
+        else:
+            self.last_grasp = self.world.grasp_vertex(self.side, vertex, move=False)
         return self.last_grasp.ok
 
     def is_holding(self) -> bool:
@@ -198,11 +252,15 @@ class SimCamera:
 class SimCell:
     """The simulated cell's devices on one world (see the module docstring)."""
 
-    def __init__(self, **options) -> None:
+    def __init__(self, existing: SimWorld | None = None, /, **options) -> None:
         self.config = SimCellConfig(**options)
         c = self.config
-        spec = GarmentSpec.for_kind(c.garment, size=c.size, edge_length_m=c.edge_length_m)
-        self.world = SimWorld.from_spec(spec, seed=c.seed, engine_params=c.engine, config=c.world)
+        world = existing
+        if world is None:
+            spec = GarmentSpec.for_kind(c.garment, size=c.size, edge_length_m=c.edge_length_m)
+            world = SimWorld.from_spec(spec, seed=c.seed, engine_params=c.engine, config=c.world)
+        self.world = world
+        self._cell: Cell | None = None
         self.left_arm, self.right_arm = SimArm(self.world, "left"), SimArm(self.world, "right")
         self.left_gripper = SimGripper(self.world, "left")
         self.right_gripper = SimGripper(self.world, "right")
@@ -247,3 +305,174 @@ class SimCell:
         the view, so that neither it nor its shadow is in the image.
         """
         return self.camera.empty_table()
+
+    @classmethod
+    def around(cls, world: SimWorld, **options) -> SimCell:
+        """The devices on an existing world (``options``: the camera's, as ``SimCellConfig``;
+        its garment, mesh and world options are those of ``world``)."""
+        return cls(world, **options)
+
+    # --- the real cell on these devices ------------------------------------------------
+    def devices(self) -> dict:
+        """The devices and the executor, as ``Cell`` takes them."""
+        return {
+            "left_arm": self.left_arm,
+            "right_arm": self.right_arm,
+            "left_gripper": self.left_gripper,
+            "right_gripper": self.right_gripper,
+            "left_ft": self.left_ft,
+            "right_ft": self.right_ft,
+            "camera": self.camera,
+            "executor": self.world,
+        }
+
+    def cell_options(self) -> dict:
+        """What the simulator gives a ``Cell`` beside its devices: the ground truth, the
+        goal and background images, the settle, and the world's own choices of release
+        point (over the table centre) and stretch position (``fling_start_back_m`` behind it)."""
+        world = self.world.config
+        centre = world.table_center
+        return {
+            "ground_truth": self.ground_truth,
+            "flat_image": self.flat_image,
+            "empty_table": self.empty_table_image,
+            "settle": self.world.settle,
+            "randomize_release_xy": (float(centre[0]), float(centre[1])),
+            "fling_start_xy": (float(centre[0]), float(centre[1] - world.fling_start_back_m)),
+        }
+
+    @property
+    def cell(self) -> Cell:
+        """The real ``Cell`` on these devices, connected where the grippers are.
+
+        Its primitive parameters are the world's (``SimWorldConfig.primitives``), its home
+        is where the world's grippers wait, the rest are ``Cell``'s defaults.
+        """
+        if self._cell is None:
+            from robot_client.cell import Cell
+
+            world = self.world.config
+            centre, half = world.table_center, world.home_spread_m / 2
+            cell = Cell(
+                **self.devices(),
+                calibration=self.calibration(),
+                params=world.primitives,
+                home_left=(centre[0] - half, centre[1], world.home_height_m),
+                home_right=(centre[0] + half, centre[1], world.home_height_m),
+                name="sim",
+                **self.cell_options(),
+            )
+            for device in cell.devices:
+                device.connect()
+            self._cell = cell
+        return self._cell
+
+    def fling(
+        self,
+        left_xy=None,
+        right_xy=None,
+        params: FlingParams | None = None,
+        vertices: tuple[int, int] | None = None,
+    ) -> FlingResult:
+        """The cell's Grasp&Fling at two table points, or, with ``vertices``, from exactly
+        those two vertices (each gripper goes to its vertex's table position and takes that
+        vertex, whatever lies over it; the points are then ignored).
+
+        ``params`` replace the world's ``FlingParams`` for this fling. The result carries
+        the true ncov after it.
+        """
+        cell = self.cell
+        if vertices is not None:
+            x = self.world.positions
+            a, b = sorted((int(v) for v in vertices), key=lambda v: x[v, 0])
+            self.left_gripper.next_vertex, self.right_gripper.next_vertex = a, b
+            left_xy, right_xy = x[a, :2], x[b, :2]
+        kept = cell.params
+        if params is not None:
+            cell.params = kept.model_copy(update={"fling": params})
+        try:
+            outcome = cell.grasp_and_fling_at(left_xy, right_xy)
+        finally:
+            cell.params = kept
+            self.left_gripper.next_vertex = self.right_gripper.next_vertex = None
+        detail = outcome.detail
+        if outcome.outcome == "grasp_failure":
+            reasons = [
+                f"{g.side}: {g.last_grasp.reason}"
+                for g in (self.left_gripper, self.right_gripper)
+                if g.last_grasp is not None and not g.last_grasp.ok
+            ]
+            detail = "; ".join([detail, *reasons])
+        return FlingResult(
+            outcome.outcome,
+            self.world.ncov(),
+            detail=detail,
+            stretch_reason=outcome.stretch_reason,
+            width_m=outcome.stretch_width_m,
+            settled=outcome.ok and self.world.engine.is_settled(),
+            fling_shift_m=outcome.fling_shift_m,
+        )
+
+    def crumple(
+        self,
+        params: RandomizeParams | None = None,
+        rng: np.random.Generator | None = None,
+        max_tries: int = 100,
+    ) -> RandomizeResult:
+        """The cell's Randomize at random garment points until ncov < the threshold.
+
+        Each drop grasps a point drawn uniformly from the garment seen from above
+        (``SimWorld.random_garment_point``) and varies as a hand-made one does
+        (``SimWorldConfig``): the release height by ± ``randomize_height_spread_m`` around
+        ``lift_height_m``, the release point by ``randomize_release_spread_m`` around the
+        table centre, the garment's turn about the gripper (``randomize_twist``), and the
+        grasp's and release's own noise; all drawn from ``rng`` (the world's own by
+        default), so that a seed gives one state and two seeds two. A drop whose grasp or
+        motion fails is drawn again (at most ``max_tries`` times in all) and not counted.
+        At most ``max_repeats`` drops.
+        """
+        cell = self.cell
+        world = self.world
+        cfg = world.config
+        params = params or cfg.primitives.randomize
+        rng = world.rng if rng is None else rng
+        grippers = (self.left_gripper, self.right_gripper)
+        kept = cell.params
+        cell.params = kept.model_copy(update={"randomize": params})
+        for g in grippers:
+            g.rng = rng
+        try:
+            ncov = world.ncov()
+            tries = 0
+            for repeat in range(1, params.max_repeats + 1):
+                while True:
+                    tries += 1
+                    if tries > max_tries:
+                        raise RuntimeError(f"Randomize failed {max_tries} times in a row")
+                    point = world.random_garment_point(rng)
+                    # (drawn only when asked for: with every spread at 0 the drops are
+                    # those of a cell without them, draw for draw)
+                    height = params.lift_height_m
+                    if cfg.randomize_height_spread_m > 0:
+                        height += rng.uniform(-1, 1) * cfg.randomize_height_spread_m
+                    release_xy = cfg.table_center
+                    if cfg.randomize_release_spread_m > 0:
+                        release_xy = release_xy + rng.normal(0.0, cfg.randomize_release_spread_m, 2)
+                    if cfg.randomize_twist:
+                        turn = float(rng.uniform(0.0, 2 * math.pi))
+                        for g in grippers:
+                            g.next_release_turn = turn
+                    outcome = cell.randomize_at(point, release_xy=release_xy, lift_height_m=height)
+                    for g in grippers:
+                        g.next_release_turn = None
+                    if outcome.ok:
+                        break
+                ncov = world.ncov()
+                if ncov < params.ncov_threshold:
+                    return RandomizeResult(ncov, repeat, True)
+            return RandomizeResult(ncov, params.max_repeats, False)
+        finally:
+            cell.params = kept
+            for g in grippers:
+                g.rng = None
+                g.next_release_turn = None

@@ -159,19 +159,20 @@ class WorldSource:
     def states(
         self, mesh: GarmentMesh, rng: np.random.Generator
     ) -> Iterator[tuple[str, np.ndarray, float]]:
+        from robot_client.sim.cell import SimCell
+
         world = self._world(mesh, int(rng.integers(2**31)))
-        world.randomize(rng=rng)
+        sim = SimCell.around(world)  # the real cell's primitives on this world
+        sim.crumple(rng=rng)
         yield "random", world.positions.copy(), world.coverage()
         shoulders = [c.vertex for c in mesh.crossings if c.type == "shoulder"]
         for k in range(1, self.states_per_garment):
             if len(shoulders) == 2 and rng.random() < self.shoulder_share:
                 # the shoulder vertices themselves: after a drop, the fabric on top at their
                 # table position is often another layer
-                world.grasp_and_fling(None, None, vertices=(shoulders[0], shoulders[1]))
+                sim.fling(vertices=(shoulders[0], shoulders[1]))
             else:
-                world.grasp_and_fling(
-                    world.random_garment_point(rng), world.random_garment_point(rng)
-                )
+                sim.fling(world.random_garment_point(rng), world.random_garment_point(rng))
             yield f"fling{k}", world.positions.copy(), world.coverage()
 
 

@@ -1,20 +1,17 @@
-"""The simulated world: a garment on the table, two grippers, and the cell's primitives.
+"""The simulated world: a garment on the table, two grippers, and the physics they act by.
 
 ``SimWorld`` couples a ``ClothEngine`` with two grippers that grasp the garment vertex
-under a table point and carry it kinematically. It executes dual-arm trajectories of
-``robot_client.motion`` by stepping the physics at the engine's substep along them (it
-implements the ``DualArmExecutor`` protocol of ``robot_client.cell``), simulates the wrist
-F/T sensors from the constraint force at the grasped vertices, and runs the paper's two
-primitives (Sec. V-A) from the planners and the parameters of the real cell: Randomize
-(grasp a random garment point, lift to about 0.78 m, release, repeat until ncov < 0.4;
-the height, release point, the garment's turn and the release itself vary from drop to
-drop, so that no two seeds give one state) and
-Grasp&Fling (lift, stretch until 0.8 N or the width cap, quintic fling and lay-down,
-release, settle). It also measures the true coverage of the current state, the area of
-the union of the triangles projected on the table, by sampling pixel centres on a fine
-grid (an unbiased estimate whose error shrinks with the cell size), and keeps the
-flattened reference state: the pattern lying flat in the middle of the table, neck
-towards the robot, from which ncov is normalised.
+under a table point (or one given vertex) and carry it kinematically. It executes dual-arm
+trajectories of ``robot_client.motion`` by stepping the physics at the engine's substep
+along them (it implements the ``DualArmExecutor`` protocol of ``robot_client.cell``),
+holds, lets the garment settle, and simulates the wrist F/T sensors from the constraint
+force at the grasped vertices. The primitives themselves (Grasp&Fling and Randomize,
+paper Sec. V-A) are those of the real cell, ``robot_client.cell.Cell``, run on the
+simulated devices of ``robot_client.sim.cell`` over this world. The world also measures
+the true coverage of the current state, the area of the union of the triangles projected
+on the table, by sampling pixel centres on a fine grid (an unbiased estimate whose error
+shrinks with the cell size), and keeps the flattened reference state: the pattern lying
+flat in the middle of the table, neck towards the robot, from which ncov is normalised.
 """
 
 from __future__ import annotations
@@ -27,16 +24,8 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, Field
 
-from robot_client.motion import (
-    FORWARD,
-    DualArmTrajectory,
-    plan_fling,
-    plan_lift,
-    plan_move,
-    plan_randomize,
-    stretch_step,
-)
-from robot_client.params import FlingParams, PrimitiveParams, RandomizeParams
+from robot_client.motion import DualArmTrajectory
+from robot_client.params import PrimitiveParams
 from robot_client.sim.engine import ClothEngine, PbdEngine, PbdParams
 from robot_client.sim.garments import GarmentSpec, _right_half, build_garment
 from robot_client.sim.mesh import GarmentMesh
@@ -62,9 +51,7 @@ class SimWorldConfig(BaseModel):
         "over the centre, the fling's 0.35 m stroke and 0.7 m lay-down end 0.35 m behind it, "
         "0.15 m inside the robot's edge, and lay the garment across the middle of the table",
     )
-    travel_speed_m_s: float = Field(0.5, gt=0, description="Peak speed carrying the garment")
     cycle_s: float = Field(0.008, gt=0, description="The arms' controller cycle")
-    force_bias_hold_s: float = Field(0.3, ge=0, description="Hold before biasing the F/T sensors")
     coverage_cell_m: float = Field(0.0025, gt=0, description="Grid cell of the coverage estimate")
     randomize_height_spread_m: float = Field(
         0.06,
@@ -113,25 +100,6 @@ class GraspResult:
     ok: bool
     vertex: int | None = None
     reason: str = ""
-
-
-@dataclass(frozen=True)
-class RandomizeResult:
-    ncov: float
-    repeats: int  # drops made
-    reached: bool  # ncov fell below the threshold within max_repeats
-
-
-@dataclass(frozen=True)
-class FlingResult:
-    """The outcome of one Grasp&Fling, in the step outcomes of the API."""
-
-    outcome: Literal["ok", "grasp_failure"]
-    ncov: float
-    detail: str = ""
-    stretch_reason: str | None = None
-    width_m: float | None = None
-    settled: bool = False
 
 
 def coverage_area(mesh: GarmentMesh, positions: np.ndarray, cell_m: float = 0.0025) -> float:
@@ -274,7 +242,14 @@ class SimWorld:
             raise ValueError(f"no gripper {side!r}; the grippers are 'left' and 'right'")
         return self.grippers[side]
 
-    def grasp(self, side: Side, xy=None, rng: np.random.Generator | None = None) -> GraspResult:
+    def grasp(
+        self,
+        side: Side,
+        xy=None,
+        rng: np.random.Generator | None = None,
+        *,
+        noise: bool | None = None,
+    ) -> GraspResult:
         """Close a gripper on the topmost fabric within the grasp radius of a table point.
 
         With ``xy`` the gripper is brought down onto the fabric there; without it, it
@@ -283,7 +258,9 @@ class SimWorld:
         the top layer (within half a self-collision distance of the highest) is kept, then
         the one nearest the point: a gripper pinching from above takes the top layer.
         A gripper brought to ``xy`` lands ``grasp_noise_m`` (standard deviation) off it,
-        drawn from ``rng`` (the world's own by default).
+        drawn from ``rng`` (the world's own by default); ``noise`` says whether the point
+        gets that noise (by default only with ``xy``: a gripper closing where it is takes
+        the fabric nearest a point that far off its axis, and stays where it is).
         """
         gripper = self._gripper(side)
         if gripper.vertex is not None:
@@ -294,7 +271,7 @@ class SimWorld:
         point = gripper.position[:2] if at_gripper else np.asarray(xy, dtype=float)
         if point.shape != (2,) or not np.all(np.isfinite(point)):
             raise ValueError(f"a grasp point must be a finite (x, y) in metres, got {xy!r}")
-        if not at_gripper and self.config.grasp_noise_m > 0:
+        if (not at_gripper if noise is None else noise) and self.config.grasp_noise_m > 0:
             rng = self.rng if rng is None else rng
             point = point + rng.normal(0.0, self.config.grasp_noise_m, 2)
         x = self.engine.positions
@@ -320,11 +297,12 @@ class SimWorld:
             gripper.position = x[vertex].copy()
         return self._hold(gripper, vertex)
 
-    def grasp_vertex(self, side: Side, vertex: int) -> GraspResult:
+    def grasp_vertex(self, side: Side, vertex: int, *, move: bool = True) -> GraspResult:
         """Bring a gripper onto one given vertex and close it, whatever lies over it.
 
         For scenes made from ground truth (a fling from the true shoulders, say); a camera-
-        driven grasp goes through ``grasp``, which takes the fabric on top.
+        driven grasp goes through ``grasp``, which takes the fabric on top. With
+        ``move=False`` the gripper stays where it is and holds the vertex at its offset.
         """
         gripper = self._gripper(side)
         vertex = int(vertex)
@@ -336,7 +314,8 @@ class SimWorld:
             )
         if any(g.vertex == vertex for g in self.grippers.values()):
             return GraspResult(False, reason=f"vertex {vertex} is held by the other gripper")
-        gripper.position = self.engine.positions[vertex].copy()
+        if move:
+            gripper.position = self.engine.positions[vertex].copy()
         return self._hold(gripper, vertex)
 
     def _hold(self, gripper: GripperState, vertex: int) -> GraspResult:
@@ -446,7 +425,7 @@ class SimWorld:
         self.time_s += steps * self.engine.dt
         return self.engine.is_settled()
 
-    # --- primitives ----------------------------------------------------------------
+    # --- what Randomize draws and does to the garment -----------------------------
     def random_garment_point(self, rng: np.random.Generator) -> np.ndarray:
         """A point drawn uniformly from the garment's area as seen from above."""
         x = self.engine.positions
@@ -459,145 +438,10 @@ class SimWorld:
             u, v = 1 - u, 1 - v
         return tri[face, 0] + u * (tri[face, 1] - tri[face, 0]) + v * (tri[face, 2] - tri[face, 0])
 
-    def _turn_about_gripper(self, side: Side, angle: float) -> None:
+    def turn_about_gripper(self, side: Side, angle: float) -> None:
         """Turn the garment hanging from one gripper about the vertical through it."""
         centre = self.engine.positions[self._gripper(side).vertex]
         c, s = math.cos(angle), math.sin(angle)
         turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         x = (self.engine.positions - centre) @ turn.T + centre
         self.engine.set_state(x, self.engine.velocities @ turn.T)
-
-    def randomize(
-        self, params: RandomizeParams | None = None, rng: np.random.Generator | None = None
-    ) -> RandomizeResult:
-        """Randomize (paper, Sec. V-A-2) with the right arm, repeated until ncov < threshold.
-
-        Each drop grasps a random point of the garment, lifts it to ``lift_height_m``
-        above the table centre (the paper's fixed release position), releases it and lets
-        it settle. At most ``max_repeats`` drops. Every drop varies as a hand-made one
-        does (``SimWorldConfig``): the release height by ± ``randomize_height_spread_m``,
-        the release point by ``randomize_release_spread_m``, the garment's turn about the
-        gripper (``randomize_twist``) and the release's own noise; all drawn from ``rng``
-        (the world's own by default), so a seed gives one state and two seeds two.
-        """
-        params = params or self.config.primitives.randomize
-        rng = self.rng if rng is None else rng
-        cfg = self.config
-        ncov = self.ncov()
-        for repeat in range(1, params.max_repeats + 1):
-            grasp = GraspResult(False)
-            while not grasp.ok:
-                grasp = self.grasp("right", self.random_garment_point(rng), rng)
-            start = self.grippers["right"].position
-            # (drawn only when asked for: with every spread at 0 the drops are those of a
-            # cell without them, draw for draw)
-            height = params.lift_height_m
-            if cfg.randomize_height_spread_m > 0:
-                height += rng.uniform(-1, 1) * cfg.randomize_height_spread_m
-            release_xy = cfg.table_center
-            if cfg.randomize_release_spread_m > 0:
-                release_xy = release_xy + rng.normal(0.0, cfg.randomize_release_spread_m, 2)
-            plan = plan_randomize(
-                start,
-                start,
-                params.model_copy(update={"lift_height_m": height}),
-                cfg.cycle_s,
-                release_xy=release_xy,
-            )
-            self.execute(
-                DualArmTrajectory.one_arm(
-                    "right", plan.lift, self.grippers["left"].position, plan.dt
-                )
-            )
-            if cfg.randomize_twist:
-                self._turn_about_gripper("right", rng.uniform(0.0, 2 * math.pi))
-            self.release("right", rng)
-            self.settle()
-            ncov = self.ncov()
-            if ncov < params.ncov_threshold:
-                return RandomizeResult(ncov, repeat, True)
-        return RandomizeResult(ncov, params.max_repeats, False)
-
-    def grasp_and_fling(
-        self,
-        left_xy,
-        right_xy,
-        params: FlingParams | None = None,
-        vertices: tuple[int, int] | None = None,
-    ) -> FlingResult:
-        """Grasp&Fling (paper, Sec. V-A-1): grasp two points, lift, stretch, fling, lay down.
-
-        The grippers take the top fabric at the two table points (``grasp``), or, with
-        ``vertices``, exactly those two vertices (``grasp_vertex``; the points are then
-        ignored, pass None).
-
-        After the lift the grippers carry the garment to the stretch position behind the
-        table centre, hold still, bias their F/T sensors with the garment hanging, and pull
-        apart with ``stretch_step`` until the larger pulling force reaches
-        ``stretch_force_n``, the width cap or the time cap; then the quintic fling and
-        lay-down of ``plan_fling``, the release, and the settle.
-        """
-        params = params or self.config.primitives.fling
-        primitives = self.config.primitives.model_copy(update={"fling": params})
-        cycle = self.config.cycle_s
-        if vertices is None:
-            points = [np.asarray(left_xy, float), np.asarray(right_xy, float)]
-            targets = sorted(points, key=lambda p: p[0])
-        else:
-            x = self.engine.positions
-            targets = sorted((int(v) for v in vertices), key=lambda v: x[v, 0])
-        for side, target in zip(SIDES, targets, strict=True):
-            grasp = (
-                self.grasp(side, target) if vertices is None else self.grasp_vertex(side, target)
-            )
-            if not grasp.ok:
-                for other in SIDES:
-                    self.release(other)
-                return FlingResult("grasp_failure", self.ncov(), detail=f"{side}: {grasp.reason}")
-
-        left, right = self.grippers["left"].position, self.grippers["right"].position
-        self.execute(plan_lift(left, right, params.lift_height_m, primitives, cycle))
-        left, right = self.grippers["left"].position, self.grippers["right"].position
-        middle = (left + right) / 2
-        goal = np.array([*self.config.table_center, params.lift_height_m])
-        goal[1] -= self.config.fling_start_back_m
-        shift = goal - middle
-        self.execute(
-            plan_move(left, right, left + shift, right + shift, self.config.travel_speed_m_s, cycle)
-        )
-        self.hold(self.config.force_bias_hold_s)
-        bias = {side: self.grasp_force(side) for side in SIDES}
-
-        elapsed = 0.0
-        while True:
-            pull = {
-                side: float(np.linalg.norm(self.grasp_force(side) - bias[side])) for side in SIDES
-            }
-            left, right = self.grippers["left"].position, self.grippers["right"].position
-            decision = stretch_step(
-                left, right, pull["left"], pull["right"], params, cycle, elapsed
-            )
-            if not np.allclose(decision.left, left) or not np.allclose(decision.right, right):
-                self.execute(
-                    DualArmTrajectory(
-                        dt=cycle,
-                        left=np.stack([left, decision.left]),
-                        right=np.stack([right, decision.right]),
-                    )
-                )
-            elapsed += cycle
-            if decision.done:
-                break
-
-        left, right = self.grippers["left"].position, self.grippers["right"].position
-        self.execute(plan_fling(left, right, params, cycle, forward=FORWARD))
-        for side in SIDES:
-            self.release(side)
-        settled = self.settle(params.settle_timeout_s)
-        return FlingResult(
-            "ok",
-            self.ncov(),
-            stretch_reason=decision.reason,
-            width_m=decision.width,
-            settled=settled,
-        )

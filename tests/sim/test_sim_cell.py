@@ -9,7 +9,9 @@ from pydantic import ValidationError
 from robot_client.config import CellConfig, build_cell
 from robot_client.devices import Arm, Camera, ForceTorqueSensor, Gripper
 from robot_client.sim.cell import SimCell
+from robot_client.sim.garments import GarmentSpec
 from robot_client.sim.mesh import CROSSING_TYPES, SEAM_TYPES
+from robot_client.sim.world import SimWorld
 
 OPTIONS = {"edge_length_m": 0.06, "imgsz": 160}
 
@@ -120,6 +122,48 @@ def test_the_cell_flings_the_simulated_garment_from_image_points():
     failed = cell.grasp_and_fling(empty[0], empty[1])
     assert failed.outcome == "grasp_failure"
     cell.close()
+
+
+def test_the_sim_runs_the_cells_grasp_and_fling_and_can_take_given_vertices():
+    world = SimWorld.from_spec(GarmentSpec.for_kind("tshirt", edge_length_m=0.07))
+    sim = SimCell.around(world)
+    taken = []
+    grasp = world.engine.grasp
+    world.engine.grasp = lambda v: (taken.append(int(v)), grasp(v))[1]
+    shoulders = sorted(
+        (c.vertex for c in world.mesh.crossings if c.type == "shoulder"),
+        key=lambda v: world.positions[v, 0],
+    )
+    result = sim.fling(vertices=(shoulders[1], shoulders[0]))
+    assert result.outcome == "ok", result.detail
+    assert taken == shoulders  # the left gripper the one with the smaller x
+    assert result.stretch_reason in ("force", "width", "timeout") and result.settled
+    # the cell's own sequence: it retreats home after the release
+    assert world.grippers["left"].position == pytest.approx(sim.cell.home_left)
+    assert world.grippers["right"].position == pytest.approx(sim.cell.home_right)
+    assert not world.holding("left") and not world.holding("right")
+    assert result.ncov == pytest.approx(world.ncov())
+
+
+def test_a_gripper_turns_the_garment_hanging_from_it_alone_before_it_opens(sim):
+    world = sim.world
+    centre = world.config.table_center
+    sim.right_arm.stream(np.linspace(sim.right_arm.tool_position(), [*centre, 0.0], 80))
+    assert sim.right_gripper.grip()
+    up = np.array([*centre, 0.4])
+    sim.right_arm.stream(np.linspace(sim.right_arm.tool_position(), up, 60))
+    held = world.positions[world.grippers["right"].vertex].copy()
+    before = world.positions.copy()
+    sim.right_gripper.rng = np.random.default_rng(0)
+    world.config = world.config.model_copy(update={"release_noise_m_s": 0.0})
+    sim.right_gripper.next_release_turn = np.pi
+    sim.right_gripper.release()
+    after = world.positions
+    # half a turn about the vertical through the held vertex
+    expected = 2 * held[:2] - before[:, :2]
+    assert after[:, :2] == pytest.approx(expected, abs=1e-9)
+    assert after[:, 2] == pytest.approx(before[:, 2])
+    assert sim.right_gripper.next_release_turn is None  # once
 
 
 def test_the_empty_table_is_the_capture_without_the_garment(sim):

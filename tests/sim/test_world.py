@@ -1,4 +1,4 @@
-"""The simulated world: grasping, trajectories, coverage, and the primitives on a coarse mesh."""
+"""The simulated world: grasping, trajectories, coverage, and the cell's primitives on it."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import pytest
 
 from robot_client.motion import DualArmTrajectory
 from robot_client.params import FlingParams, RandomizeParams
+from robot_client.sim.cell import SimCell
 from robot_client.sim.garments import GARMENT_KINDS, GarmentSpec, build_garment, pattern_area
 from robot_client.sim.mesh import GarmentMesh
 from robot_client.sim.world import SimWorld, coverage_area, cuff_corners
@@ -39,13 +40,14 @@ def episode():
     shirt below the paper's ncov 0.4 as it does on the real table.
     """
     world = _world(seed=3, edge=0.04)
+    sim = SimCell.around(world)
     rng = np.random.default_rng(3)
     params = RandomizeParams(max_repeats=3)
     steps = []
     for _ in range(2):
-        randomized = world.randomize(params, rng)
+        randomized = sim.crumple(params, rng)
         steps.append(("randomize", randomized, world.positions))
-        flung = world.grasp_and_fling(None, None, vertices=_shoulders(world))
+        flung = sim.fling(vertices=_shoulders(world))
         steps.append(("fling", flung, world.positions))
     return world, steps
 
@@ -81,16 +83,16 @@ def test_randomize_crumples_and_a_shoulder_fling_spreads(episode):
 @pytest.mark.slow
 def test_the_same_seed_gives_the_same_vertices():
     params = RandomizeParams(max_repeats=1)
-    runs = [_world(seed=5).randomize(params, np.random.default_rng(5)) for _ in range(2)]
+    runs = [SimCell.around(_world(seed=5)).crumple(params, np.random.default_rng(5)) for _ in "ab"]
     worlds = []
     for _ in range(2):
         world = _world(seed=5)
-        world.randomize(params)
+        SimCell.around(world).crumple(params)
         worlds.append(world.positions)
     assert runs[0] == runs[1]
     assert np.array_equal(worlds[0], worlds[1])
     other = _world(seed=6)
-    other.randomize(params)
+    SimCell.around(other).crumple(params)
     assert not np.array_equal(worlds[0], other.positions)
 
 
@@ -98,10 +100,11 @@ def test_the_same_seed_gives_the_same_vertices():
 def test_no_two_randomize_seeds_give_the_same_state_and_a_trial_repeated_varies():
     params = RandomizeParams(max_repeats=1)
     world = _world(edge=0.07)
+    sim = SimCell.around(world)
     states = []
     for seed in range(6):
         world.reset_flat()
-        world.randomize(params, np.random.default_rng(seed))
+        sim.crumple(params, np.random.default_rng(seed))
         states.append(world.positions)
         x = states[-1]
         assert np.isfinite(x).all() and x[:, 2].min() >= 0.0
@@ -127,14 +130,15 @@ def test_no_two_randomize_seeds_give_the_same_state_and_a_trial_repeated_varies(
 
 def _mean_fling_ncov(choice: str, seeds, edge: float) -> float:
     world = _world(edge=edge)
+    sim = SimCell.around(world)
     values = []
     for seed in seeds:
         world.reset_flat()
         world.rng = np.random.default_rng(seed)
-        world.randomize(RandomizeParams(max_repeats=3), np.random.default_rng(seed))
+        sim.crumple(RandomizeParams(max_repeats=3), np.random.default_rng(seed))
         x = world.positions
         pair = _shoulders(world) if choice == "shoulders" else cuff_corners(world.mesh)
-        result = world.grasp_and_fling(x[pair[0], :2], x[pair[1], :2])
+        result = sim.fling(x[pair[0], :2], x[pair[1], :2])
         assert result.outcome == "ok", result.detail
         values.append(result.ncov)
     return float(np.mean(values))
@@ -246,11 +250,12 @@ def test_execute_carries_the_grasped_vertex_and_keeps_time():
 
 def test_a_fling_whose_grasp_fails_reports_it_and_holds_nothing():
     world = _world(edge=0.07)
-    off = world.config.table_center + np.array([1.5, 0.0])
-    result = world.grasp_and_fling(world.config.table_center, off, FlingParams())
-    assert result.outcome == "grasp_failure" and "no fabric" in result.detail
+    off = (1.15, 0.95)  # on the table, in the right arm's reach, away from the garment
+    result = SimCell.around(world).fling(world.config.table_center, off, FlingParams())
+    assert result.outcome == "grasp_failure" and "right: no fabric" in result.detail
     assert not world.holding("left") and not world.holding("right")
-    assert result.ncov == pytest.approx(1.0)
+    # the left gripper let go where it took the flat garment: it lies as it was
+    assert result.ncov == pytest.approx(1.0, abs=0.02)
 
 
 def test_reset_flat_restores_the_reference():
