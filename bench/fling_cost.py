@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from robot_client.params import RandomizeParams
+from robot_client.sim.cell import SimCell
 
 _GC = importlib.util.spec_from_file_location(
     "grasp_choice", Path(__file__).with_name("grasp_choice.py")
@@ -43,7 +44,7 @@ def main(argv: list[str] | None = None) -> None:
     for seed in args.seeds:
         world = worlds["current"]
         world.reset_flat()
-        world.randomize(RandomizeParams(max_repeats=1), np.random.default_rng(seed))
+        SimCell.around(world).crumple(RandomizeParams(max_repeats=1), np.random.default_rng(seed))
         state = world.positions
         for physics, world in worlds.items():
             grasp_choice._restore(world, state)
@@ -52,7 +53,7 @@ def main(argv: list[str] | None = None) -> None:
                 world.positions[v, :2] for v in grasp_choice._crossing_vertices(world, "shoulder")
             )
             sim, cpu, wall = world.time_s, time.process_time(), time.perf_counter()
-            result = world.grasp_and_fling(a, b)
+            result = SimCell.around(world).fling(a, b)
             print(
                 json.dumps(
                     {

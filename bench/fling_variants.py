@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from robot_client.params import RandomizeParams
+from robot_client.sim.cell import SimCell
 
 _GC = importlib.util.spec_from_file_location(
     "grasp_choice", Path(__file__).with_name("grasp_choice.py")
@@ -51,7 +52,7 @@ def start_states(
         world = grasp_choice.make_world(kind, edge, settings=settings)
         for seed in missing:
             world.reset_flat()
-            result = world.randomize(
+            result = SimCell.around(world).crumple(
                 RandomizeParams(max_repeats=max_repeats), rng=np.random.default_rng(seed)
             )
             states[str(seed)] = world.positions

@@ -2,15 +2,16 @@
 
 For every seed the garment is randomized once (Randomize until ncov < 0.4, the paper's
 start state); every grasp choice then starts from that same state. Each choice picks two
-grasp points from the ground truth of the current state, the world runs a Grasp&Fling,
-and the true ncov after it is recorded; ``step3`` repeats the choice from the state it
+grasp points from the ground truth of the current state, the cell's Grasp&Fling
+(``robot_client.cell.Cell`` on the simulated devices, ``SimCell.fling``) runs there, and
+the true ncov after it is recorded; ``step3`` repeats the choice from the state it
 left, three Grasp&Flings in all.
 
 Choices:
 - ``shoulders``: the top layer at the table positions of the two shoulder crossings, as a
   gripper pinching from above grasps them (``SimWorld.grasp``);
 - ``shoulder_vertices``: the two shoulder crossing vertices themselves, through any
-  fabric over them (``SimWorld.grasp_vertex``);
+  fabric over them (``SimCell.fling(vertices=...)``, ``SimWorld.grasp_vertex``);
 - ``bottom_hem``: the top layer at the two bottom-hem corners;
 - ``random``: the top layer at two points drawn uniformly from the garment's area seen
   from above (``SimWorld.random_garment_point``);
@@ -40,6 +41,7 @@ from scipy import stats
 from scipy.spatial import ConvexHull
 
 from robot_client.params import FlingParams, PrimitiveParams, RandomizeParams
+from robot_client.sim.cell import SimCell
 from robot_client.sim.engine import PbdParams
 from robot_client.sim.garments import GarmentSpec
 from robot_client.sim.world import SimWorld, SimWorldConfig, cuff_corners
@@ -68,11 +70,13 @@ def _farthest_on_outline(world: SimWorld) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _fling(world: SimWorld, choice: str, rng: np.random.Generator) -> str:
-    """One Grasp&Fling with the pair of ``choice`` on the current state; its outcome."""
+    """One Grasp&Fling of the cell (``SimCell.fling``) with the pair of ``choice`` on the
+    current state; its outcome."""
+    sim = SimCell.around(world)
     x = world.positions
     if choice == "shoulder_vertices":
         a, b = _crossing_vertices(world, "shoulder")
-        return world.grasp_and_fling(None, None, vertices=(a, b)).outcome
+        return sim.fling(vertices=(a, b)).outcome
     if choice == "shoulders":
         a, b = (x[v, :2] for v in _crossing_vertices(world, "shoulder"))
     elif choice == "bottom_hem":
@@ -85,7 +89,7 @@ def _fling(world: SimWorld, choice: str, rng: np.random.Generator) -> str:
         a, b = _farthest_on_outline(world)
     else:
         raise ValueError(f"unknown grasp choice {choice!r}; one of {', '.join(CHOICES)}")
-    return world.grasp_and_fling(a, b).outcome
+    return sim.fling(a, b).outcome
 
 
 def _start_state(world: SimWorld, seed: int, max_repeats: int | None = None) -> np.ndarray:
@@ -93,7 +97,7 @@ def _start_state(world: SimWorld, seed: int, max_repeats: int | None = None) -> 
     params = world.config.primitives.randomize
     if max_repeats is not None:
         params = params.model_copy(update={"max_repeats": max_repeats})
-    world.randomize(params, rng=np.random.default_rng(seed))
+    SimCell.around(world).crumple(params, rng=np.random.default_rng(seed))
     return world.positions
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from robot_client.params import RandomizeParams
+from robot_client.sim.cell import SimCell
 from robot_client.sim.garments import GarmentSpec
 from robot_client.sim.world import SimWorld
 
@@ -45,16 +46,17 @@ def bench_physics(kind: str, edge: float, repeats: int) -> SimWorld:
     rng = np.random.default_rng(0)
     drops, drop_ncov, fulls, full_info, flings, fling_ncov = [], [], [], [], [], []
     shoulders = [c.vertex for c in world.mesh.crossings if c.type == "shoulder"]
+    sim = SimCell.around(world)  # the real cell's primitives on this world
     for _ in range(repeats):
         world.reset_flat()
-        seconds, result = _timed(lambda: world.randomize(RandomizeParams(max_repeats=1), rng))
+        seconds, result = _timed(lambda: sim.crumple(RandomizeParams(max_repeats=1), rng))
         drops.append(seconds)
         drop_ncov.append(result.ncov)
-        seconds, result = _timed(lambda: world.randomize(rng=rng))
+        seconds, result = _timed(lambda: sim.crumple(rng=rng))
         fulls.append(seconds)
         full_info.append(result)
         before = world.ncov()
-        seconds, result = _timed(lambda: world.grasp_and_fling(None, None, vertices=shoulders))
+        seconds, result = _timed(lambda: sim.fling(vertices=(shoulders[0], shoulders[1])))
         flings.append(seconds)
         fling_ncov.append((before, result.ncov))
     _line("randomize, one drop", drops, f"ncov {np.round(drop_ncov, 2).tolist()}")

@@ -35,7 +35,7 @@ def variety(cell: SimCell, seeds: int, max_repeats: int) -> list[np.ndarray]:
     start = time.perf_counter()
     for seed in range(seeds):
         world.reset_flat()
-        result = world.randomize(params, np.random.default_rng(seed))
+        result = cell.crumple(params, np.random.default_rng(seed))
         states.append(world.positions)
         ncovs.append(result.ncov)
     seconds = (time.perf_counter() - start) / seeds
@@ -44,7 +44,7 @@ def variety(cell: SimCell, seeds: int, max_repeats: int) -> list[np.ndarray]:
     d = np.sqrt(((flat[:, None] - flat[None]) ** 2).reshape(seeds, seeds, -1, 3).sum(-1).mean(-1))
     d[np.diag_indices(seeds)] = np.inf
     world.reset_flat()
-    world.randomize(params, np.random.default_rng(0))
+    cell.crumple(params, np.random.default_rng(0))
     same = np.array_equal(world.positions, states[0])
     print(
         f"{seeds} Randomize seeds ({max_repeats} drops at most, {seconds:.1f} s each): "
