@@ -1,8 +1,8 @@
 """RFC 9457 problem details: every error the service returns is ``application/problem+json``.
 
-Routes raise ``Problem`` (or a store error, which carries its own status); validation
-errors, unknown paths and anything unexpected are turned into the same shape, never a
-stack trace.
+Routes raise ``Problem`` or let a store error through (``STORE_PROBLEMS`` gives each
+kind of store error its status and title); validation errors, unknown paths and anything
+unexpected are turned into the same shape, never a stack trace.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from sqlalchemy.exc import DataError, IntegrityError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeout
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from service.db.store import StoreError
+from service.db.store import Conflict, NotFound, StoreError, Unprocessable
 
 log = logging.getLogger("sis.api")
 
@@ -29,6 +29,20 @@ MEDIA_TYPE = "application/problem+json"
 RETRY_AFTER_S = 5
 # file-system errors that say "the data folder cannot take this now", not "the request is bad"
 STORAGE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO}
+# the status and title of each kind of store error (service.db.store), the subclasses
+# before their base: the first kind an error is an instance of answers for it
+STORE_PROBLEMS: dict[type[StoreError], tuple[int, str]] = {
+    NotFound: (404, "Not found"),
+    Conflict: (409, "Conflict"),
+    Unprocessable: (422, "Unprocessable content"),
+    StoreError: (400, "Bad request"),
+}
+
+
+def store_problem(exc: StoreError) -> Problem:
+    """The problem a store error answers: its kind's status and title, its message."""
+    status, title = next(v for kind, v in STORE_PROBLEMS.items() if isinstance(exc, kind))
+    return Problem(status, title, str(exc))
 
 
 def storage_problem(exc: OSError, what: str) -> Problem:
@@ -198,8 +212,7 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(StoreError)
     async def _store(request: Request, exc: StoreError):
-        kind = exc.title.lower().replace(" ", "-")
-        return problem_response(request, exc.status, exc.title, str(exc), kind)
+        return await _problem(request, store_problem(exc))
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError):

@@ -36,25 +36,22 @@ _CLOSE_LOCK_KEY = 0x5153  # advisory lock id for matrix writes ("SIS")
 
 
 class StoreError(Exception):
-    """Base of the errors the store raises; the HTTP layer maps each to a status."""
-
-    status = 400
-    title = "Bad request"
+    """Base of the errors the store raises; the message says what went wrong (the API
+    layer, ``service.api.problems``, answers each kind with its status)."""
 
 
 class NotFound(StoreError):
-    status = 404
-    title = "Not found"
+    """A trial, step or garment the request names does not exist."""
 
 
 class Conflict(StoreError):
-    status = 409
-    title = "Conflict"
+    """The request disagrees with what is stored (a different body under the same id, a
+    closed trial, a step out of order)."""
 
 
 class Unprocessable(StoreError):
-    status = 422
-    title = "Unprocessable content"
+    """The request is well formed but cannot be applied (an index out of range, a trial
+    that cannot be padded)."""
 
 
 @dataclass(frozen=True)
