@@ -29,6 +29,7 @@ from sqlalchemy.orm import Session, selectinload
 from service.db.engine import WRITE_OPTION
 from service.db.models import CellBackground, Garment, MatrixSum, MatrixVersion, Step, Trial
 from service.dmim import matrix as dm
+from service.dmim import padding
 from service.dmim.policies import MASK_POLICIES
 from service.dmim.types import Csst
 
@@ -276,8 +277,10 @@ def _add_to_sums(session: Session, items: Sequence[dm.Contribution]) -> None:
 def close_trial(session: Session, trial_id: str, flattened_early: bool) -> tuple[Trial, bool]:
     """Close a trial, pad it if flattened early, update the matrix; returns (trial, newly_closed).
 
-    Closing again with the same ``flattened_early`` returns the trial as it is (a retried
-    request loses nothing and adds nothing); with a different one it is a conflict.
+    The padded steps are those ``service.dmim.padding.pad_flattened`` returns; a trial it
+    cannot pad is ``Unprocessable``. Closing again with the same ``flattened_early`` returns
+    the trial as it is (a retried request loses nothing and adds nothing); with a different
+    one it is a conflict.
     """
     begin_write(session)
     _lock_matrix(session)
@@ -288,20 +291,19 @@ def close_trial(session: Session, trial_id: str, flattened_early: bool) -> tuple
                 f"trial {trial_id!r} was already closed with flattened_early={trial.flattened_early}"
             )
         return trial, False
-    steps = sorted(trial.steps, key=lambda s: s.index)
     if flattened_early:
-        if not steps:
-            raise Unprocessable("a trial with no step cannot have flattened early")
-        last = steps[-1]
-        if last.ncov is None:
-            raise Unprocessable("cannot pad after a step with no ncov")
-        for index in range(len(steps) + 1, trial.max_steps + 1):
+        measured = [padding.MeasuredStep(s.index, s.ncov, s.iou) for s in trial.steps]
+        try:
+            pads = padding.pad_flattened(measured, trial.max_steps)
+        except padding.PaddingError as exc:
+            raise Unprocessable(str(exc)) from None
+        for p in pads:
             pad = Step(
                 trial_id=trial.id,
-                index=index,
-                ncov=last.ncov,
-                iou=last.iou,
-                outcome="ok",
+                index=p.index,
+                ncov=p.ncov,
+                iou=p.iou,
+                outcome=p.outcome,
                 padded=True,
                 created_at=datetime.now(UTC),
             )
