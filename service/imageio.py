@@ -5,6 +5,11 @@ declared size must be within the limits (a decompression bomb is refused from it
 header, and so is a text or colour-profile chunk that inflates past PIL's limit), and the
 image must be 8-bit colour. Every refusal is an ``ImageError`` with a
 message a person can act on; the HTTP layer answers it with a 4xx.
+
+PIL reads the header and makes every check. The pixels of a complete 8-bit RGB PNG are
+then decoded by OpenCV (libpng through ``cv2.imdecode``, the same pixels as PIL's, in
+about two thirds of its time); any other image, and a PNG that OpenCV does not decode,
+by PIL.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from __future__ import annotations
 import io
 import warnings
 
+import cv2
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
@@ -70,6 +76,10 @@ def decode_rgb(
         raise ImageError(
             f"the image is grayscale ({mode}); the detectors need an 8-bit RGB colour image"
         )
+    if image.format == "PNG" and image.mode == "RGB" and not getattr(image, "is_animated", False):
+        pixels = _rgb_png_pixels(data, width, height)
+        if pixels is not None:
+            return pixels
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)
@@ -81,6 +91,21 @@ def decode_rgb(
     if image.mode not in ("RGB", "RGBA", "P", "L", "LA", "1", "CMYK", "YCbCr"):
         raise ImageError(f"unsupported pixel mode {image.mode}; send an 8-bit RGB image")
     return np.asarray(image.convert("RGB"), dtype=np.uint8)
+
+
+_IEND = b"\x00\x00\x00\x00IEND\xaeB`\x82"
+
+
+def _rgb_png_pixels(data: bytes, width: int, height: int) -> np.ndarray | None:
+    """The (H, W, 3) pixels of a single-image 8-bit truecolour PNG (IHDR colour type 2, as
+    it stands in the file) that ends with its IEND chunk, decoded by OpenCV; None for any
+    other PNG, or one OpenCV cannot decode (PIL then decodes it, or says what is wrong)."""
+    if data[24:26] != b"\x08\x02" or not data.endswith(_IEND):
+        return None  # another depth or colour type, or a truncated file
+    pixels = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR_RGB)
+    if pixels is None or pixels.shape != (height, width, 3) or pixels.dtype != np.uint8:
+        return None
+    return pixels
 
 
 def _value_error(exc: ValueError) -> ImageError:
