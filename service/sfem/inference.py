@@ -114,7 +114,11 @@ def to_input(image_rgb: np.ndarray, imgsz: int) -> tuple[np.ndarray, Letterbox]:
     height, width = check_image(image_rgb).shape[:2]
     box = Letterbox.fit(width, height, imgsz)
     canvas = warp_image(image_rgb, box.matrix, imgsz)
-    return canvas.transpose(2, 0, 1)[None].astype(np.float32) / 255.0, box
+    # One pass, straight into a C-contiguous array: the same float32 values as
+    # ``canvas.transpose(2, 0, 1).astype(np.float32) / 255.0``.
+    x = np.empty((1, 3, imgsz, imgsz), dtype=np.float32)
+    np.divide(canvas.transpose(2, 0, 1), np.float32(255.0), out=x[0], dtype=np.float32)
+    return x, box
 
 
 # --- decoding --------------------------------------------------------------------------------
