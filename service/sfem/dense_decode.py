@@ -38,6 +38,25 @@ def sigmoid(x: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-np.asarray(x, dtype=np.float64)))
 
 
+def linspace_many(starts: np.ndarray, stops: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """``np.linspace(start, stop, n)`` of every (start, stop, n ≥ 2), concatenated: the same
+    float64 operations as numpy's own, element by element, so the very same values."""
+    starts = np.asarray(starts, dtype=np.float64)
+    stops = np.asarray(stops, dtype=np.float64)
+    counts = np.asarray(counts, dtype=np.int64)
+    ends = np.cumsum(counts)
+    delta = np.repeat(stops - starts, counts)
+    div = np.repeat((counts - 1).astype(np.float64), counts)
+    step = delta / div
+    i = (np.arange(int(ends[-1]) if len(ends) else 0) - np.repeat(ends - counts, counts)).astype(
+        np.float64
+    )
+    # numpy: y = i · step, or (i / div) · delta where the step is 0; then + start; the last = stop
+    y = np.where(step == 0, i / div * delta, i * step) + np.repeat(starts, counts)
+    y[ends - 1] = stops
+    return y
+
+
 def trace_skeleton(skeleton: np.ndarray) -> list[np.ndarray]:
     """Polylines (K, 2) of ``x, y`` grid points covering a thin (8-connected) skeleton.
 
@@ -119,8 +138,9 @@ def decode_seams(
         raise ValueError(f"seam maps must be ({len(types)}, H, W), got {prob.shape}")
     best = prob.argmax(axis=0)
     peak = prob.max(axis=0)
-    out: list[tuple[SegmentLabel, float]] = []
-    for t, name in enumerate(types):
+    h, w = prob.shape[1:]
+    pieces: list[tuple[int, float, float, float, float]] = []  # (type, x1, y1, x2, y2)
+    for t in range(len(types)):
         mask = (best == t) & (peak >= threshold)
         if mask.sum() < 2:
             continue
@@ -129,22 +149,33 @@ def decode_seams(
             if len(path) < 2:
                 continue
             pixels = (path + 0.5) * stride
-            for x1, y1, x2, y2 in simplify_polyline(pixels, max_deviation_px):
-                if np.hypot(x2 - x1, y2 - y1) < min_length_px:
-                    continue
-                n = max(2, int(np.hypot(x2 - x1, y2 - y1) / stride) + 1)
-                cx = np.clip(
-                    ((np.linspace(x1, x2, n)) / stride - 0.5).round().astype(int),
-                    0,
-                    prob.shape[2] - 1,
-                )
-                cy = np.clip(
-                    ((np.linspace(y1, y2, n)) / stride - 0.5).round().astype(int),
-                    0,
-                    prob.shape[1] - 1,
-                )
-                score = float(prob[t, cy, cx].mean())
-                out.append((SegmentLabel(name, x1, y1, x2, y2), score))
+            pieces.extend((t, *ends) for ends in simplify_polyline(pixels, max_deviation_px))
+    if not pieces:
+        return []
+    # All pieces at once: a piece's confidence is the mean of its type's probability at n
+    # evenly spaced points along it (n from its length), each rounded to its grid cell.
+    ts, x1, y1, x2, y2 = (np.array(column) for column in zip(*pieces, strict=True))
+    length = np.hypot(x2 - x1, y2 - y1)
+    keep = ~(length < min_length_px)
+    ts, x1, y1, x2, y2, length = (a[keep] for a in (ts, x1, y1, x2, y2, length))
+    counts = np.maximum(2, (length / stride).astype(np.int64) + 1)
+    cx = np.clip((linspace_many(x1, x2, counts) / stride - 0.5).round().astype(int), 0, w - 1)
+    cy = np.clip((linspace_many(y1, y2, counts) / stride - 0.5).round().astype(int), 0, h - 1)
+    values = prob[np.repeat(ts, counts), cy, cx]
+    ends = np.cumsum(counts).tolist()
+    out = [
+        (SegmentLabel(types[t], a, b, c, d), float(values[end - n : end].mean()))
+        for t, a, b, c, d, n, end in zip(
+            ts.tolist(),
+            x1.tolist(),
+            y1.tolist(),
+            x2.tolist(),
+            y2.tolist(),
+            counts.tolist(),
+            ends,
+            strict=True,
+        )
+    ]
     out.sort(key=lambda item: -item[1])
     return out
 
@@ -192,7 +223,11 @@ def garment_gate_map(garment_logits: np.ndarray, threshold: float) -> np.ndarray
     """(h, w) bool: the garment regions (``garment.garment_regions``) of the map (1, h, w)
     or (h, w) above ``threshold``, widened by ``GATE_DILATION_CELLS``."""
     logits = np.asarray(garment_logits)
-    regions = garment_regions(sigmoid(logits.reshape(logits.shape[-2:])), threshold)
+    return widen_gate(garment_regions(sigmoid(logits.reshape(logits.shape[-2:])), threshold))
+
+
+def widen_gate(regions: np.ndarray) -> np.ndarray:
+    """The garment regions (h, w) widened by ``GATE_DILATION_CELLS``: the gate."""
     size = 2 * GATE_DILATION_CELLS + 1
     return maximum_filter(regions.astype(np.uint8), size=size, mode="nearest") > 0
 
@@ -212,11 +247,16 @@ def gate_by_garment(
         return gate[cy, cx]
 
     kept = []
-    for seg, score in segments:
-        n = max(2, int(np.hypot(seg.x2 - seg.x1, seg.y2 - seg.y1) / stride) + 1)
-        inside = on(np.linspace(seg.x1, seg.x2, n), np.linspace(seg.y1, seg.y2, n))
-        if inside.mean() >= GATE_ON_FRACTION:
-            kept.append((seg, score))
+    if segments:  # the share of n evenly spaced points on the gate, n from the length
+        x1, y1, x2, y2 = (
+            np.array([getattr(seg, name) for seg, _ in segments])
+            for name in ("x1", "y1", "x2", "y2")
+        )
+        counts = np.maximum(2, (np.hypot(x2 - x1, y2 - y1) / stride).astype(np.int64) + 1)
+        inside = on(linspace_many(x1, x2, counts), linspace_many(y1, y2, counts))
+        starts = np.cumsum(counts) - counts
+        share = np.add.reduceat(inside.astype(np.int64), starts) / counts
+        kept = [item for item, ok in zip(segments, share >= GATE_ON_FRACTION, strict=True) if ok]
     rows = np.asarray(rows).reshape(-1, 6)
     if len(rows):
         rows = rows[on(rows[:, 2], rows[:, 3])]
@@ -263,17 +303,42 @@ def decode_maps(
     the segments and crossings are gated by it (``gate_by_garment``); the gate is returned,
     None without one. The service, the validation and the threshold sweep all decode here.
     """
+    decoded = decode_all(seams, crossings, garment, decoding)
+    return decoded.segments, decoded.rows, decoded.gate
+
+
+@dataclass
+class Decoded:
+    """``decode_maps``'s results, and the probabilities and regions computed on the way."""
+
+    segments: list[tuple[SegmentLabel, float]]
+    rows: np.ndarray
+    gate: np.ndarray | None  # (h, w) bool; None without a garment map
+    seam_prob: np.ndarray | None  # (T, h, w); None without seam maps
+    garment_prob: np.ndarray | None  # (h, w)
+    garment_regions: np.ndarray | None  # (h, w) bool: the gate before its widening
+
+
+def decode_all(
+    seams: np.ndarray | None,
+    crossings: np.ndarray | None,
+    garment: np.ndarray | None,
+    decoding: Decoding,
+) -> Decoded:
+    """``decode_maps``, keeping the seam and garment probabilities and the garment regions
+    (at ``decoding.garment_threshold``), so that a caller needs not compute them again."""
     d = decoding
+    seam_prob = sigmoid(seams) if seams is not None and len(seams) else None
     segs = (
         decode_seams(
-            sigmoid(seams),
+            seam_prob,
             list(d.seam_types),
             d.stride,
             d.seam_threshold,
             d.max_deviation_px,
             d.min_segment_px,
         )
-        if seams is not None and len(seams)
+        if seam_prob is not None
         else []
     )
     rows = (
@@ -281,8 +346,11 @@ def decode_maps(
         if crossings is not None and len(crossings)
         else np.zeros((0, 6))
     )
-    gate = None
+    gate = garment_prob = regions = None
     if garment is not None:
-        gate = garment_gate_map(garment, d.garment_threshold)
+        logits = np.asarray(garment)
+        garment_prob = sigmoid(logits.reshape(logits.shape[-2:]))
+        regions = garment_regions(garment_prob, d.garment_threshold)
+        gate = widen_gate(regions)
         segs, rows = gate_by_garment(segs, rows, gate, d.stride)
-    return segs, rows, gate
+    return Decoded(segs, rows, gate, seam_prob, garment_prob, regions)

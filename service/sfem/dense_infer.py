@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from service.sfem.cards import DenseModelCard, is_dense_folder
-from service.sfem.dense_decode import Decoding, decode_maps, sigmoid
+from service.sfem.dense_decode import Decoding, decode_all, decode_maps
 from service.sfem.garment import GarmentMap, garment_regions
 from service.sfem.geometry import SegmentLabel, segment_to_box
 from service.sfem.inference import (
@@ -51,6 +51,7 @@ class DenseOutput:
     stride: int = 4
     garment_prob: np.ndarray | None = None  # (h, w) the garment head's probabilities
     garment_threshold: float = 0.5
+    garment_regions: np.ndarray | None = None  # garment_prob's regions at garment_threshold
 
     def _on_grid(self, mask: np.ndarray) -> GarmentMap:
         box = self.letterbox
@@ -66,7 +67,10 @@ class DenseOutput:
         """The garment regions (not widened) in the image's pixels; None without a head."""
         if self.garment_prob is None:
             return None
-        return self._on_grid(garment_regions(self.garment_prob, self.garment_threshold))
+        regions = self.garment_regions
+        if regions is None:
+            regions = garment_regions(self.garment_prob, self.garment_threshold)
+        return self._on_grid(regions)
 
     def on_garment(self, x: float, y: float) -> bool:
         """Whether the original-image point (x, y) lies on the gate (always, without one)."""
@@ -166,7 +170,13 @@ class DenseDetector:
 
     def analyse(self, image_rgb: np.ndarray) -> DenseOutput:
         seams, crossings, garment, box = self.maps(image_rgb)
-        segs, rows, gate = self.decode_input(seams, crossings, garment)
+        decoded = decode_all(
+            seams if self.has_seams else None,
+            crossings if self.has_crossings else None,
+            garment,
+            Decoding.of(self.card),
+        )
+        segs, rows, gate = decoded.segments, decoded.rows, decoded.gate
         found = []
         for seg, score in segs:
             orig = to_original_segment(seg, box)
@@ -181,12 +191,13 @@ class DenseDetector:
         return DenseOutput(
             found,
             detections_from_rows(rows),
-            sigmoid(seams) if self.has_seams else None,
+            decoded.seam_prob,
             box,
             gate,
             self.card.config.stride,
-            sigmoid(garment[0]) if garment is not None else None,
+            decoded.garment_prob,
             self.card.garment_threshold,
+            decoded.garment_regions,  # at the card's garment_threshold, as Decoding.of takes it
         )
 
 
