@@ -2,8 +2,9 @@
 
 ``create_app(settings)`` is the one entry point (the CLI, the tests and the ASGI server
 all use it). At start it opens the database, applies the Alembic migrations, imports the
-decision-matrix prior into a store without demonstrations (``import_prior``), and loads
-the seam detectors named in the settings.
+decision-matrix prior into a store without demonstrations (``import_prior``), loads
+the seam detectors named in the settings, and builds the garment segmenter they select
+(``coverage_service.Segmentation``).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from sqlalchemy.orm import sessionmaker
 
 from service import __version__
 from service.api import docs, problems
+from service.api.coverage_service import Segmentation
 from service.api.middleware import Metrics, RequestContextMiddleware
 from service.api.routes import coverage, grasp, matrix, ops, seams, stats, step_images, trials
 from service.api.security import parse_keys
@@ -115,6 +117,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 raise
             log.error("seam detectors not loaded: %s", exc)
             app.state.pipeline_error = str(exc)
+        app.state.segmentation = Segmentation.from_settings(settings)
         log.info("SIS %s ready on %s", __version__, engine.url.render_as_string(hide_password=True))
         try:
             yield

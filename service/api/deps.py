@@ -16,7 +16,7 @@ from typing import Annotated, TypeVar
 
 from fastapi import Depends, Header, Request
 from fastapi.concurrency import run_in_threadpool
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, sessionmaker
 
 from service.api.problems import Problem
 from service.api.security import allows, role_of
@@ -63,9 +63,14 @@ def transactional(route: Callable[..., T]) -> Callable[..., T]:
 
 async def in_session(request: Request, work: Callable[[Session], T]) -> T:
     """Run ``work(session)`` in a worker thread, in one transaction committed before it returns."""
+    return await in_transaction(request.app.state.sessionmaker, work)
+
+
+async def in_transaction(sessions: sessionmaker[Session], work: Callable[[Session], T]) -> T:
+    """``in_session`` with the app's sessionmaker given, for the services the routes call."""
 
     def run() -> T:
-        with request.app.state.sessionmaker() as session:
+        with sessions() as session:
             try:
                 result = work(session)
                 session.commit()

@@ -42,12 +42,15 @@ __all__ = [
     "NCOV_MAX",
     "SEED_MAX",
     "Attribution",
+    "BackgroundOut",
     "Candidates",
     "CompareStep",
     "CrossingIn",
     "CrossingType",
     "DecisionMatrixOut",
     "DmType",
+    "GarmentCreated",
+    "GarmentOut",
     "GraspRequest",
     "GraspResponse",
     "HistoryOut",
@@ -167,3 +170,30 @@ class CompareStep(BaseModel):
     n_b: int
     ncov_mean_a: float | None
     ncov_mean_b: float | None
+
+
+# --- garments and cell backgrounds (service.api.coverage_service) ---------------------------
+
+
+class GarmentCreated(BaseModel):
+    id: str
+    cov_max_px: int
+    width: int
+    height: int
+
+
+class GarmentOut(BaseModel):
+    id: str
+    name: str
+    category: str
+    cov_max_px: int
+    width: int
+    height: int
+    created_at: UtcDatetime
+
+
+class BackgroundOut(BaseModel):
+    cell: str
+    width: int
+    height: int
+    updated_at: datetime

@@ -195,6 +195,26 @@ def test_sam_selected_without_checkpoint_is_503(backend) -> None:
         assert "sam_checkpoint" in body["detail"]
 
 
+def test_the_segmenter_is_built_once_when_the_app_starts(backend, monkeypatch) -> None:
+    from service.api import coverage_service
+
+    built = []
+
+    def counting(*args):
+        built.append(args)
+        return make_segmenter(*args)
+
+    make_segmenter = coverage_service.make_segmenter
+    monkeypatch.setattr(coverage_service, "make_segmenter", counting)
+    app = create_app(backend.settings())
+    assert built == []
+    with TestClient(app, raise_server_exceptions=False) as client:
+        assert built == [("auto", None, "vit_b")]
+        for _ in range(2):
+            assert post_coverage(client, FLAT).status_code == 200
+    assert len(built) == 1
+
+
 def test_goal_mask_lost_from_disk_is_a_clear_500(app_client) -> None:
     client, data_dir = app_client
     garment = post_garment(client).json()
