@@ -7,7 +7,7 @@ adds the answers only the dashboard and the operators read.
 from __future__ import annotations
 
 from datetime import UTC, datetime
-from typing import Annotated
+from typing import Annotated, Final, Literal
 
 from pydantic import AfterValidator, BaseModel, Field
 
@@ -38,6 +38,7 @@ from sis_contract.vocabulary import CrossingType, DmType, Orientation, SegmentTy
 __all__ = [
     "EXTRA_MAX_BYTES",
     "EXTRA_MAX_DEPTH",
+    "MANIFEST_VERSION",
     "MAX_CANDIDATES",
     "NCOV_MAX",
     "SEED_MAX",
@@ -55,6 +56,7 @@ __all__ = [
     "GraspResponse",
     "HistoryOut",
     "HistoryVersionOut",
+    "ImageKind",
     "MatrixEntryOut",
     "Orientation",
     "Outcome",
@@ -64,8 +66,10 @@ __all__ = [
     "SegmentType",
     "Source",
     "StepCreate",
+    "StepImages",
     "StepOut",
     "StepStats",
+    "StoredImage",
     "Strict",
     "Text",
     "TrialClose",
@@ -197,3 +201,27 @@ class BackgroundOut(BaseModel):
     width: int
     height: int
     updated_at: datetime
+
+
+# --- step images (service.api.step_image_store) ---------------------------------------------
+
+ImageKind = Literal["image", "seam_map", "thumbnail", "seam_map_thumbnail"]
+MANIFEST_VERSION: Final = 1
+
+
+class StoredImage(BaseModel):
+    file: str = Field(description="File name inside the trial's folder")
+    media_type: str
+    width: int
+    height: int
+
+
+class StepImages(BaseModel):
+    """The manifest of one step's images (``step-N.json``), and the answer of the step
+    image endpoints."""
+
+    version: Literal[1] = MANIFEST_VERSION
+    trial_id: str
+    index: int
+    files: dict[ImageKind, StoredImage]
+    updated_at: UtcDatetime

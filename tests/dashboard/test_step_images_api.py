@@ -7,7 +7,8 @@ import io
 import pytest
 from PIL import Image
 
-from service.api.routes.step_images import THUMBNAIL_SIDE, StepImages
+from service.api.schemas import StepImages
+from service.api.step_image_store import THUMBNAIL_SIDE
 from tests.service.helpers import step_body
 
 ROBOT = {"X-API-Key": "robot-key-12345"}
