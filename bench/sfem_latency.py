@@ -6,8 +6,9 @@ The image (default: the held-out simulated one in ``tests/data/sim/``, 640 × 64
 posted as PNG to a real uvicorn server on 127.0.0.1 with the default settings (the
 shipped ``models/``, SQLite in a temporary folder, ``SIS_ONNX_THREADS`` = ``--threads``).
 First one client in sequence (latency, and the server's own stage timings from the
-response), then ``--clients`` clients at once for ``--seconds`` (throughput). Also prints
-the stages of one in-process ``SeamPipeline.detect`` call. Nothing is asserted.
+response), then ``--clients`` clients at once for ``--seconds`` (throughput); last, in the
+same process once the server has stopped, the upload's decoding (``decode_rgb``) and
+``SeamPipeline.detect`` with its stages, ``--runs`` times each. Nothing is asserted.
 """
 
 from __future__ import annotations
@@ -128,6 +129,28 @@ def main() -> None:
         )
         server.should_exit = True
         thread.join(timeout=10)
+
+        from service.imageio import decode_rgb
+
+        decode_ms, detect_ms, detect_stages = [], [], []
+        for _ in range(args.runs):
+            t0 = time.perf_counter()
+            decoded = decode_rgb(png, settings.max_image_pixels)
+            decode_ms.append((time.perf_counter() - t0) * 1000)
+            t0 = time.perf_counter()
+            result = app.state.pipeline.detect(decoded)
+            detect_ms.append((time.perf_counter() - t0) * 1000)
+            detect_stages.append(result.timing_ms)
+        print(
+            f"\nin-process, {args.runs} runs: PNG decoding p50 {statistics.median(decode_ms):.1f} ms, "
+            f"SeamPipeline.detect p50 {statistics.median(detect_ms):.1f} ms ("
+            + ", ".join(
+                f"{key} {statistics.median(s[key] for s in detect_stages):.1f}"
+                for key in detect_stages[0]
+                if key != "total"
+            )
+            + ")"
+        )
 
 
 if __name__ == "__main__":
