@@ -69,3 +69,29 @@ def test_an_unreadable_prior_stops_the_start_with_its_path(backend, tmp_path):
     app = create_app(backend.settings(matrix_prior=str(folder)))
     with pytest.raises(TrialsFileError, match=r"trials\.json"), TestClient(app):
         pass
+
+
+def test_the_shipped_prior_matches_its_card_and_is_what_a_fresh_store_starts_with(make_client):
+    import hashlib
+    from pathlib import Path
+
+    models = Path(__file__).resolve().parents[2] / "models"
+    folder = models / "decision_matrix"
+    card = json.loads((folder / "card.json").read_text())
+    digest = hashlib.sha256((folder / "trials.json").read_bytes()).hexdigest()
+    assert card["files_sha256"] == {"trials.json": digest}
+    fresh = make_client(models_dir=models, matrix_prior="decision_matrix")
+    trials = fresh.get("/v1/trials", params={"source": "human"}).json()
+    assert (
+        len(trials) == card["demonstrations_run"] == sum(r["demonstrations"] for r in card["cssts"])
+    )
+    entries = fresh.get("/v1/decision-matrix", params={"sources": "human", "cell": "sim"}).json()
+    by_csst = {(e["k"], e["l"]): e for e in entries["entries"]}
+    for row in card["cssts"]:
+        key = (row["k"], row["l"])
+        if row["trials"] == 0:
+            assert key not in by_csst
+            continue
+        assert by_csst[key]["trials"] == row["trials"]
+        assert by_csst[key]["score"] == pytest.approx(row["score"])
+    assert sum(e["trials"] for e in by_csst.values()) == card["trials_counted"]
