@@ -122,6 +122,7 @@ async def grasp(request: Request) -> GraspResponse:
     mask. Parsing, detection and selection run in the thread pool."""
     content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
     start = time.perf_counter()
+    policy: str
     if content_type == "application/json":
         raw = await request.body()
         try:
