@@ -13,6 +13,10 @@
    path beside it.
 
     nice -n 15 .venv/bin/python bench/sim_variety.py --seeds 50 --looks 20 [--max-repeats 10]
+
+Look k samples its appearance with the seed ``--look-seed`` + k (1000 by default); the
+crumpled looks take the states of the first ``--looks`` / 2 seeds, so ``--seeds 10`` is
+enough for the 20 looks, another ``--look-seed`` a fresh sample of looks.
 """
 
 from __future__ import annotations
@@ -56,11 +60,11 @@ def variety(cell: SimCell, seeds: int, max_repeats: int) -> list[np.ndarray]:
     return states
 
 
-def looks(cell_options: dict, states: list[np.ndarray], n: int) -> None:
+def looks(cell_options: dict, states: list[np.ndarray], n: int, look_seed: int = 1000) -> None:
     ious, plain = [], []
     for k in range(n):
         crumpled = k % 2 == 0 and k // 2 < len(states)
-        cell = SimCell(**{**cell_options, "seed": 1000 + k})
+        cell = SimCell(**{**cell_options, "seed": look_seed + k})
         positions = states[k // 2] if crumpled else cell.world.flat_positions
         render = cell.camera.render(positions)
         background = cell.empty_table_image()
@@ -84,6 +88,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, default=50)
     parser.add_argument("--looks", type=int, default=20)
     parser.add_argument("--max-repeats", type=int, default=10)
+    parser.add_argument(
+        "--look-seed", type=int, default=1000, help="look k samples its appearance from this + k"
+    )
     parser.add_argument("--garment", default="tshirt")
     parser.add_argument("--edge-length", type=float, default=0.04)
     parser.add_argument("--imgsz", type=int, default=640)
@@ -91,7 +98,7 @@ def main(argv: list[str] | None = None) -> None:
     options = {"garment": args.garment, "edge_length_m": args.edge_length, "imgsz": args.imgsz}
     states = variety(SimCell(**options), args.seeds, args.max_repeats) if args.seeds else []
     if args.looks:
-        looks(options, states, args.looks)
+        looks(options, states, args.looks, args.look_seed)
 
 
 if __name__ == "__main__":

@@ -4,15 +4,20 @@ The coverage of eq. (7) counts the pixels of the garment mask. The paper takes t
 from SAM; this module computes it from colour alone, in CIELAB, in one of two ways:
 
 * with a reference image of the empty table of the cell (same camera, same resolution):
-  the garment is what differs from that reference, pixel by pixel;
+  the garment is what differs from that reference in a way a shadow cannot explain. A
+  shadow scales the three RGB channels of the table by one factor (also after a power-law
+  camera curve), so a change is the garment where the capture is brighter than the
+  table, far darker than any shadow, or of another chromaticity (the residual after the
+  best neutral scaling); a neutral darkening is the garment's shadow, unless the garment
+  encloses it (a print or a shaded fold that happens to match a darker table);
 * without one: the table is a quadratic colour surface (uneven light, vignetting) fitted
   by trimmed least squares to the ring around the image centre; the garment is what
   differs from that surface, clear of the image frame, refined by GrabCut, which learns
   the garment's own colours from that first mask (light and printed shirts).
 
-Both paths share the same shadow-tolerant colour distance, threshold, morphology,
-component rule and hole policy, documented on :class:`SegmentationParams` and in
-``docs/coverage.md``. The mask is computed at a working resolution (``work_size``) and
+Both paths share the morphology and the component rule; the path without a reference
+uses the shadow-tolerant CIELAB distance, threshold and hole policy, all documented on
+:class:`SegmentationParams` and in ``docs/coverage.md``. The mask is computed at a working resolution (``work_size``) and
 resampled to the image's size, which keeps a 4096×2168 camera frame near 0.1 s.
 """
 
@@ -69,6 +74,42 @@ class SegmentationParams:
     table_iterations: int = 4
     """Without a reference: trimmed refits of the table's colour surface."""
 
+    change_noise: float = 5.0
+    """With a reference: a brightness change counts beyond this many times the frame-to-frame
+    noise (robust spread of the capture minus the reference, mostly table)."""
+    chroma_delta: float = 15.0
+    """With a reference: a chromaticity residual (RGB, 0..255) above this is garment at once,
+    above JPEG chroma ringing and the blur at strong colour edges."""
+    chroma_soft_delta: float = 3.0
+    """With a reference: the residual averaged over ``chroma_sigma`` (away from the garment
+    already found, whose edge would bleed into it) above this makes a darker pixel garment;
+    also above ``chroma_noise`` times its median over the image."""
+    chroma_alone_delta: float = 6.0
+    """With a reference: the averaged residual above this is garment without any change in
+    brightness (a garment as light as the table in another tint)."""
+    chroma_sigma: float = 3.0
+    """With a reference: Gaussian sigma (working px) of the residual's average; it spans a
+    JPEG block, whose chroma errors change sign across it."""
+    chroma_noise: float = 3.0
+    """With a reference: the averaged residual must exceed this times its image median."""
+    min_shadow_gain: float = 0.3
+    """With a reference: a shadow keeps at least this fraction of the table's RGB values
+    (cast shadow and contact darkening together); darker is garment."""
+    bay_radius: int = 6
+    """With a reference: neutral darkening in the garment's concavities narrower than this
+    radius (working px) is garment (light print at the hem, a shaded fold at the edge)."""
+    edge_band: int = 2
+    """With a reference: in a band this wide (working px) around the outline a pixel is
+    garment when its change not explained by a shadow is at least ``edge_fraction`` of the
+    garment's nearby interior's: the edge at the half-way point of the blurred transition."""
+    edge_fraction: float = 0.5
+    """See ``edge_band``."""
+    saturated: float = 250.0
+    """With a reference: a table channel at or above this (0..255) is taken as clipped."""
+    enclosed_change_fraction: float = 0.5
+    """With a reference: a hole of any size in which this fraction of pixels differs from
+    the reference (darker or changed) is garment; holes of the unchanged table are not."""
+
     def __post_init__(self) -> None:
         if self.work_size < 32:
             raise ValueError("work_size must be at least 32")
@@ -114,17 +155,16 @@ def segment_garment(
             )
     height, width = image.shape[:2]
     small, lab = _working_image(image, params)
-    if background is None:
-        reference, region = _estimate_table(lab, params)
+    if background is not None:
+        mask = _segment_with_reference(small, _working_image(background, params)[0], lab, params)
     else:
-        reference = _working_image(background, params)[1]
-        region = np.ones(lab.shape[:2], bool)
-    distance = shadow_tolerant_distance(lab, reference, params)
-    threshold = _threshold(distance[region], params)
-    candidates = (distance > threshold) & region
-    mask = _clean(candidates, lab, params)
-    if background is None and params.grabcut_iterations > 0 and mask.any():
-        mask = _refine_grabcut(small, mask, candidates, distance, params)
+        reference, region = _estimate_table(lab, params)
+        distance = shadow_tolerant_distance(lab, reference, params)
+        threshold = _threshold(distance[region], params)
+        candidates = (distance > threshold) & region
+        mask = _clean(candidates, lab, params)
+        if params.grabcut_iterations > 0 and mask.any():
+            mask = _refine_grabcut(small, mask, candidates, distance, params)
     if mask.shape != (height, width):
         # Bilinear on the 0/1 mask then 0.5: a smooth boundary instead of working-pixel steps.
         mask = cv2.resize(mask.astype(np.float32), (width, height), interpolation=cv2.INTER_LINEAR)
@@ -152,6 +192,143 @@ def shadow_tolerant_distance(
     in_shadow = np.clip(drop, 0.0, (1.0 - params.shadow_min_ratio) * light_ref)
     d_light = np.where(drop > 0, params.shadow_weight * in_shadow + (drop - in_shadow), drop)
     return np.sqrt(d_light**2 + np.sum(d_chroma**2, axis=-1))
+
+
+def _segment_with_reference(
+    small: np.ndarray, small_background: np.ndarray, lab: np.ndarray, params: SegmentationParams
+) -> np.ndarray:
+    """The garment mask at the working size from the capture and the empty table's frame.
+
+    Per pixel, with I and B the blurred RGB of the capture and of the reference, k the
+    neutral gain that best maps B onto I and the residual I − k·B (what no shadow explains):
+
+    * changed for sure: a residual above ``chroma_delta``, brighter than the table beyond
+      the noise, or darker with k below ``min_shadow_gain``;
+    * changed, weaker evidence: the residual averaged over ``chroma_sigma`` (on the pixels
+      away from the first kind, so the garment's own edge does not bleed into its shadow)
+      above ``chroma_soft_delta`` on a darker pixel, or above ``chroma_alone_delta``;
+    * darker and neutral: the garment's cast shadow or contact darkening, or a part of the
+      garment of the table's tint that only looks like one.
+
+    The garment is the changed pixels, opened and closed, within the main region of all the
+    pixels that differ from the reference (the component rule of :func:`_clean`: the cell's
+    clutter and objects are in the reference too, so only the garment and its shadow
+    differ); then the neutral darkening in its narrow concavities and holes, and the outline
+    placed at the half-way point of the transition (:func:`_place_edge`).
+    """
+    image = _blurred_rgb(small, params.blur_sigma)
+    table = _blurred_rgb(small_background, params.blur_sigma)
+    diff = image - table
+    brightness = diff.mean(axis=-1)
+    noise = max(float(1.4826 * np.median(np.abs(brightness - np.median(brightness)))), 0.5)
+    brighter = brightness > params.change_noise * noise
+    darker = brightness < -params.change_noise * noise
+    gain, residual = _neutral_fit(image, table, params.saturated)
+    sure = (
+        (np.linalg.norm(residual, axis=-1) > params.chroma_delta)
+        | brighter
+        | (darker & (gain < params.min_shadow_gain))
+    )
+    sure = cv2.morphologyEx(sure.astype(np.uint8), cv2.MORPH_OPEN, _disk(1)).astype(bool)
+    weight = (cv2.dilate(sure.astype(np.uint8), _disk(2)) == 0).astype(np.float32)
+    total = cv2.GaussianBlur(residual * weight[..., None], (0, 0), params.chroma_sigma)
+    support = cv2.GaussianBlur(weight, (0, 0), params.chroma_sigma)
+    averaged = np.linalg.norm(total / np.maximum(support, 1e-3)[..., None], axis=-1)
+    soft_bar = max(params.chroma_soft_delta, params.chroma_noise * float(np.median(averaged)))
+    weak = (
+        (darker | (averaged > params.chroma_alone_delta)) & (averaged > soft_bar) & (support > 0.05)
+    )
+    changed = sure | weak
+    differs = changed | darker
+    region = _clean(differs, lab, params)
+    garment = _open_close(changed.astype(np.uint8), params).astype(bool) & region
+    if params.bay_radius > 0:
+        closed = _padded_close(garment.astype(np.uint8), params.bay_radius).astype(bool)
+        garment |= closed & differs
+    garment = _fill_changed_holes(
+        garment, differs, params.max_hole_fraction, params.enclosed_change_fraction
+    )
+    if params.edge_band > 0:
+        shadow = np.clip(gain, params.min_shadow_gain, 1.0)[..., None]
+        unexplained = np.linalg.norm(image - shadow * table, axis=-1)
+        garment = _place_edge(garment, unexplained, params.edge_band, params.edge_fraction)
+    return garment
+
+
+def _neutral_fit(
+    image: np.ndarray, table: np.ndarray, saturated: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The neutral gain k (H, W) that best maps ``table`` onto ``image`` and the residual.
+
+    A table channel at or above ``saturated`` is clipped: its true value is at least the
+    one recorded, so in a shadow the capture's channel is at least k times it. Such a
+    channel does not enter the gain, and only a capture darker than that bound counts in
+    its residual; where all three are clipped the gain is the largest one consistent
+    with them.
+    """
+    clipped = table >= saturated
+    free = (~clipped).astype(np.float32)
+    num = (image * table * free).sum(-1)
+    den = (table * table * free).sum(-1)
+    bound = np.where(clipped, image / np.maximum(table, 1.0), np.inf).min(axis=-1)
+    gain = np.where(den > 6.5, num / np.maximum(den, 6.5), np.minimum(bound, 1.0))
+    residual = image - gain[..., None] * table
+    residual = np.where(clipped, np.minimum(residual, 0.0), residual)
+    return gain.astype(np.float32), residual.astype(np.float32)
+
+
+def _blurred_rgb(rgb: np.ndarray, sigma: float) -> np.ndarray:
+    """Float RGB (0..255) blurred with ``sigma`` (none at 0)."""
+    image = rgb.astype(np.float32)
+    return cv2.GaussianBlur(image, (0, 0), sigma) if sigma > 0 else image
+
+
+def _padded_close(mask: np.ndarray, radius: int) -> np.ndarray:
+    """Closing that does not glue the mask to the frame (padded with background)."""
+    pad = radius + 1
+    padded = cv2.copyMakeBorder(mask, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+    return cv2.morphologyEx(padded, cv2.MORPH_CLOSE, _disk(radius))[pad:-pad, pad:-pad]
+
+
+def _open_close(m: np.ndarray, params: SegmentationParams) -> np.ndarray:
+    """The opening and closing of :class:`SegmentationParams` on a 0/1 uint8 mask."""
+    if params.open_radius > 0:
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(params.open_radius))
+    if params.close_radius > 0:
+        m = _padded_close(m, params.close_radius)
+    return m
+
+
+def _fill_changed_holes(
+    garment: np.ndarray, differs: np.ndarray, max_hole_fraction: float, changed_fraction: float
+) -> np.ndarray:
+    """Fill the small holes, and the holes of any size mostly made of changed pixels."""
+    background = (~garment).astype(np.uint8)
+    padded = cv2.copyMakeBorder(background, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=1)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(padded, connectivity=4)
+    inner = labels[1:-1, 1:-1]
+    areas = stats[:, cv2.CC_STAT_AREA]
+    changed = np.bincount(inner.ravel(), weights=differs.ravel().astype(np.float64), minlength=n)
+    fill = (areas < max_hole_fraction * int(garment.sum())) | (
+        changed >= changed_fraction * np.maximum(areas, 1)
+    )
+    fill[labels[0, 0]] = False  # the outside
+    fill[0] = False  # label 0 is the garment itself
+    return garment | fill[inner]
+
+
+def _place_edge(garment: np.ndarray, change: np.ndarray, band: int, fraction: float) -> np.ndarray:
+    """Decide the pixels within ``band`` of the outline by their share of the interior's change.
+
+    A blurred step crosses half its height at the true edge; the interior's change is its
+    average over the garment eroded by 4 px, within a Gaussian of 4 px around each pixel.
+    """
+    g = garment.astype(np.uint8)
+    interior = cv2.erode(g, _disk(4)).astype(np.float32)
+    support = cv2.GaussianBlur(interior, (0, 0), 4.0)
+    level = cv2.GaussianBlur(change * interior, (0, 0), 4.0) / np.maximum(support, 1e-6)
+    near = (cv2.dilate(g, _disk(band)) > 0) & (cv2.erode(g, _disk(band)) == 0) & (support > 1e-3)
+    return np.where(near, change >= fraction * level, garment)
 
 
 def _working_image(image: np.ndarray, params: SegmentationParams) -> tuple[np.ndarray, np.ndarray]:
