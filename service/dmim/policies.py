@@ -37,6 +37,22 @@ SERVED_POLICIES: tuple[str, ...] = (
 GT_SEAMS_SUFFIX = "+gt-seams"
 
 
+def matrix_sources(policy: str) -> list[str] | None:
+    """The trial sources of the matrix a policy selects by: ``sis-init`` (Ab-MI) reads
+    U_init, the demonstrations alone; every other policy the whole U (None: all sources).
+
+    U is one matrix for every cell: the prior recorded on one cell (the simulated one)
+    seeds another that has no trial yet, and each cell's trials teach the same U. The
+    cell a trial names filters the views of it (``GET /v1/decision-matrix?cell=``)."""
+    return ["human"] if policy == "sis-init" else None
+
+
+def uses_seam_lines(policy: str) -> bool:
+    """Whether a policy selects among the seam line segments too; ``sis-no-seams`` (Ab-SI)
+    takes SCD2's crossings alone."""
+    return policy != "sis-no-seams"
+
+
 class NotADmimPolicy(ValueError):
     """A policy named where only DMIM policies (those whose trials teach U) make sense."""
 

@@ -271,3 +271,21 @@ def select_random(
     return Selection(
         left, right, (k, l), entry.score if entry else None, entry.trials if entry else 0
     )
+
+
+def select_for_policy(
+    policy: str,
+    candidates: list[Candidate],
+    matrix: list[MatrixEntry],
+    seed: int | None = None,
+    min_separation_px: float | None = None,
+) -> Selection:
+    """The pair a candidate policy chooses: ``random`` a random pair (``seed``), ``sis-ucb``
+    by the upper confidence bound, every other DMIM policy (``sis``, ``sis-init``,
+    ``sis-no-seams``) the SIS choice on the matrix it is given
+    (``service.dmim.policies.matrix_sources``)."""
+    if policy == "random":
+        return select_random(candidates, matrix, np.random.default_rng(seed), min_separation_px)
+    if policy == "sis-ucb":
+        return select_ucb(candidates, matrix, min_separation_px=min_separation_px)
+    return select_pair(candidates, matrix, min_separation_px)

@@ -220,3 +220,27 @@ def test_a_bad_minimum_is_refused(bad):
         select_pair(cands, [], min_separation_px=bad)
     with pytest.raises(ValueError, match="minimum pair separation"):
         select_random(cands, [], np.random.default_rng(0), min_separation_px=bad)
+
+
+def test_each_policy_selects_by_its_own_rule():
+    from service.dmim.policies import matrix_sources, uses_seam_lines
+    from service.dmim.select import select_for_policy
+
+    assert matrix_sources("sis-init") == ["human"]
+    assert [matrix_sources(p) for p in ("sis", "sis-no-seams", "sis-ucb", "random")] == [None] * 4
+    assert not uses_seam_lines("sis-no-seams")
+    assert all(uses_seam_lines(p) for p in ("sis", "sis-init", "sis-ucb", "random"))
+    pool = [c("shoulder", 0, 0, 0), c("shoulder", 300, 0, 1), c("neck_point", 150, 100, 2)]
+    # U scores shoulder-neck_point best and has never tried shoulder-shoulder
+    matrix = [MatrixEntry(("shoulder", "neck_point"), 0.9, 10)]
+    for policy in ("sis", "sis-init", "sis-no-seams"):
+        assert select_for_policy(policy, pool, matrix).csst == ("shoulder", "neck_point")
+    assert select_for_policy("sis-ucb", pool, matrix).csst == (
+        "shoulder",
+        "shoulder",
+    )  # untried first
+    draws = {select_for_policy("random", pool, matrix, seed=s).csst for s in range(20)}
+    assert draws == {("shoulder", "shoulder"), ("shoulder", "neck_point")}
+    assert select_for_policy("random", pool, matrix, seed=3) == select_for_policy(
+        "random", pool, matrix, seed=3
+    )

@@ -7,28 +7,18 @@ The routes parse the request and answer; the files, the segmenter and the checks
 from __future__ import annotations
 
 import time
-from typing import Any
 
-import numpy as np
 from fastapi import APIRouter, Query, Request, Response, status
-from sqlalchemy.orm import Session
 
 from service.api import coverage_service
 from service.api.deps import ReadRole, SessionDep, WriteRole, transactional
 from service.api.perception import read_image_form
 from service.api.problems import Problem
 from service.api.schemas import BackgroundOut, GarmentCreated, GarmentOut
-from service.settings import Settings
 
 router = APIRouter(tags=["garments and coverage"])
 
 TEXT_LIMIT = 200
-
-
-def _background(session: Session, settings: Settings, cell: Any) -> np.ndarray | None:
-    """``coverage_service.background``, for ``service.api.routes.grasp``, which passes the
-    ``cell`` field of its form as the form holds it."""
-    return coverage_service.background(session, settings, cell)
 
 
 def _text(values: dict, name: str) -> str | None:

@@ -11,22 +11,16 @@ from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 from starlette.datastructures import FormData
 
+from service.api.coverage_service import background as cell_background
 from service.api.deps import WriteRole, in_session
 from service.api.perception import decode_upload, detect_for_policy, read_upload, text_fields
 from service.api.problems import Problem, validation_problem
-from service.api.routes.coverage import _background
 from service.api.schemas import SEED_MAX, GraspRequest, GraspResponse, Point
 from service.coverage.segmentation import CoverageInputError, segment_garment
 from service.db import store
 from service.dmim.baselines import MASK_POLICIES, mask_pair
-from service.dmim.policies import SERVED_POLICIES
-from service.dmim.select import (
-    NoCandidatePair,
-    candidates_from,
-    select_pair,
-    select_random,
-    select_ucb,
-)
+from service.dmim.policies import SERVED_POLICIES, matrix_sources, uses_seam_lines
+from service.dmim.select import NoCandidatePair, candidates_from, select_for_policy
 
 router = APIRouter(tags=["perception and decision"])
 
@@ -34,20 +28,15 @@ router = APIRouter(tags=["perception and decision"])
 def decide(
     session, policy: str, candidates: dict, seed: int | None, attribution: str
 ) -> tuple[dict, dict]:
-    """Run DMIM on candidates for a policy; returns the response fields and the timing."""
+    """Run DMIM on candidates for a policy (its rules: ``service.dmim.policies`` and
+    ``select_for_policy``); returns the response fields and the timing."""
     t0 = time.perf_counter()
-    sources = ["human"] if policy == "sis-init" else None
-    matrix = store.matrix_entries(session, attribution, sources)
+    matrix = store.matrix_entries(session, attribution, matrix_sources(policy))
     version = store.matrix_version(session)
-    segments = [] if policy == "sis-no-seams" else candidates["segments"]
+    segments = candidates["segments"] if uses_seam_lines(policy) else []
     pool = candidates_from(segments, candidates["crossings"])
     try:
-        if policy == "random":
-            selection = select_random(pool, matrix, np.random.default_rng(seed))
-        elif policy == "sis-ucb":
-            selection = select_ucb(pool, matrix)
-        else:
-            selection = select_pair(pool, matrix)
+        selection = select_for_policy(policy, pool, matrix, seed)
     except NoCandidatePair as exc:
         raise Problem(422, "No candidate pair", str(exc), "no-candidate-pair") from None
     fields = {
@@ -148,11 +137,12 @@ async def grasp(request: Request) -> GraspResponse:
         policy, seed, image, detected = await run_in_threadpool(analyse_upload, request, data, form)
         if detected is None:  # a mask policy: no detector, no matrix, the garment mask alone
             settings = request.app.state.settings
-            cell = form.get("cell") or None
+            field = form.get("cell")  # text by now: analyse_upload refused a file
+            cell = field if isinstance(field, str) and field else None
             background, version = await in_session(
                 request,
                 lambda session: (
-                    _background(session, settings, cell),
+                    cell_background(session, settings, cell),
                     store.matrix_version(session),
                 ),
             )
