@@ -18,7 +18,8 @@ Choices:
 - ``contour_farthest``: the top layer at the two most distant points of the garment's
   outline seen from above (the convex hull's diameter);
 - ``one_sleeve``: the top layer at the two corners of one cuff (a tank top, without
-  sleeves, at the two ends of one armhole edge).
+  sleeves, at the two ends of one armhole edge), moved apart to the grippers' minimum
+  separation when they lie closer (``SimCell.graspable``).
 
 Prints, per choice, mean ncov, its 95 % interval (Student t) and Welch's right-tailed
 p-value of ``shoulders`` against it (scipy.stats.ttest_ind, equal_var=False,
@@ -82,7 +83,7 @@ def _fling(world: SimWorld, choice: str, rng: np.random.Generator) -> str:
     elif choice == "bottom_hem":
         a, b = (x[v, :2] for v in _crossing_vertices(world, "bottom_hem"))
     elif choice == "one_sleeve":
-        a, b = (x[v, :2] for v in cuff_corners(world.mesh))
+        a, b = sim.graspable(*(x[v, :2] for v in cuff_corners(world.mesh)))
     elif choice == "random":
         a, b = world.random_garment_point(rng), world.random_garment_point(rng)
     elif choice == "contour_farthest":

@@ -186,3 +186,14 @@ def test_the_empty_table_is_the_capture_without_the_garment(sim):
     crumpled[crumpled[:, 0] > sim.world.config.table_center[0], 2] += 0.05  # a fold on top
     look = sim.camera.render(crumpled)
     assert iou(segment_garment(look.image, table), look.mask) >= 0.95
+
+
+def test_graspable_moves_too_close_points_apart_to_the_grippers_separation():
+    sim = SimCell.around(SimWorld.from_spec(GarmentSpec.for_kind("tshirt", edge_length_m=0.12)))
+    least = sim.cell.limits.min_separation_m + 0.005
+    a, b = sim.graspable((0.50, 0.40), (0.53, 0.44))  # 5 cm apart
+    assert np.linalg.norm(b - a) == pytest.approx(least)
+    assert (a + b) / 2 == pytest.approx([0.515, 0.42])
+    assert (b - a) / np.linalg.norm(b - a) == pytest.approx([0.6, 0.8])
+    far = sim.graspable((0.3, 0.4), (0.7, 0.4))
+    assert [p.tolist() for p in far] == [[0.3, 0.4], [0.7, 0.4]]

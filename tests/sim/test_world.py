@@ -138,13 +138,19 @@ def _mean_fling_ncov(choice: str, seeds, edge: float) -> float:
         sim.crumple(RandomizeParams(max_repeats=3), np.random.default_rng(seed))
         x = world.positions
         pair = _shoulders(world) if choice == "shoulders" else cuff_corners(world.mesh)
-        result = sim.fling(x[pair[0], :2], x[pair[1], :2])
+        result = sim.fling(*sim.graspable(x[pair[0], :2], x[pair[1], :2]))
         assert result.outcome == "ok", result.detail
         values.append(result.ncov)
     return float(np.mean(values))
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="with the cell's own Grasp&Fling (approach from home, grippers closing where they "
+    "are, the 80 mm separation) the shoulders give 0.464 and one cuff 0.561 mean ncov on "
+    "these seeds at 7 cm edges (docs/sim.md, 'One implementation of the primitives')",
+)
 def test_a_shoulder_fling_beats_a_one_sleeve_fling():
     """The top layer at the shoulders against two corners of one cuff, from the same starts."""
     seeds = (11, 12, 13)
