@@ -29,6 +29,7 @@ from service.sfem.inference import (
     ModelLoadError,
     cuda_available,
     detections_from_rows,
+    load_torch_checkpoint,
     onnx_session,
     to_input,
 )
@@ -116,19 +117,12 @@ class DenseDetector:
 
         from service.sfem.dense import DENSE_CHECKPOINT_VERSION, DenseSeamNet
 
-        path = self.folder / self.card.checkpoint_file
-        if not path.is_file():
-            raise ModelLoadError(f"checkpoint not found: {path}")
-        device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-        try:
-            state = torch.load(path, map_location=device, weights_only=True)
-            if state.get("version") != DENSE_CHECKPOINT_VERSION:
-                raise ValueError(f"not a version {DENSE_CHECKPOINT_VERSION} dense checkpoint")
-            model = DenseSeamNet(self.card.config)
-            model.load_state_dict(state["model"])
-        except Exception as exc:  # a truncated or foreign file: report which one
-            raise ModelLoadError(f"cannot load checkpoint {path}: {exc}") from exc
-        model = model.to(device).eval()
+        model, device = load_torch_checkpoint(
+            self.folder / self.card.checkpoint_file,
+            DENSE_CHECKPOINT_VERSION,
+            "dense",
+            lambda: DenseSeamNet(self.card.config),
+        )
 
         @torch.inference_mode()
         def run(x: np.ndarray):

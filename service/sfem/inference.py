@@ -33,6 +33,26 @@ PAD_VALUE = 114  # the grey of the letterbox padding, as in training
 TOP_K = 100
 
 
+def load_torch_checkpoint(path, version: int, what: str, build):
+    """The torch model of a checkpoint file (``build()`` makes the network its ``model``
+    state fills), in eval mode on CUDA when there is one, and that device; a missing,
+    truncated or foreign file is a ``ModelLoadError`` naming it."""
+    import torch
+
+    if not path.is_file():
+        raise ModelLoadError(f"checkpoint not found: {path}")
+    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        state = torch.load(path, map_location=device, weights_only=True)
+        if state.get("version") != version:
+            raise ValueError(f"not a version {version} {what} checkpoint")
+        model = build()
+        model.load_state_dict(state["model"])
+    except Exception as exc:  # a truncated or foreign file: report which one
+        raise ModelLoadError(f"cannot load checkpoint {path}: {exc}") from exc
+    return model.to(device).eval(), device
+
+
 class ModelsNotLoaded(RuntimeError):
     """A detection needs a model that is not configured or not loaded."""
 
@@ -240,19 +260,13 @@ class Detector:
 
         from service.sfem.network import SeamDetector
 
-        path = self.folder / self.card.checkpoint_file
-        if not path.is_file():
-            raise ModelLoadError(f"checkpoint not found: {path}")
-        device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-        try:
-            state = torch.load(path, map_location=device, weights_only=True)
-            if state.get("version") != CHECKPOINT_VERSION:
-                raise ValueError(f"not a version {CHECKPOINT_VERSION} SIS checkpoint")
-            model = SeamDetector(self.card.config)
-            model.load_state_dict(state["model"])
-        except Exception as exc:  # a truncated or foreign file: report which one
-            raise ModelLoadError(f"cannot load checkpoint {path}: {exc}") from exc
-        model = model.to(device).eval().to(memory_format=torch.channels_last)
+        model, device = load_torch_checkpoint(
+            self.folder / self.card.checkpoint_file,
+            CHECKPOINT_VERSION,
+            "SIS",
+            lambda: SeamDetector(self.card.config),
+        )
+        model = model.to(memory_format=torch.channels_last)
 
         @torch.inference_mode()
         def run(x: np.ndarray) -> np.ndarray:
