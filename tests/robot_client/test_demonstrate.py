@@ -87,10 +87,13 @@ def test_demonstrations_on_the_simulated_cell_become_the_prior_of_a_fresh_store(
     cell = tmp_path / "cell.toml"
     cell.write_text(COARSE_CELL.replace('name = "sim-eval"', 'name = "sim"'))
     out = tmp_path / "demo"
+    # seed 5: a start whose two hem corners the coarse cell can reach (on others, e.g. 4
+    # and 6, a corner lies where the right arm's approach leaves its workspace, the step
+    # is a motion failure and the demonstration, ended early, is not counted in U_init)
     try:
         code = main(["demonstrate", "--cell", str(cell), "--service", service.url,
                      "--per-csst", "1", "--steps", "2", "--cssts", "bottom_hem-bottom_hem",
-                     "--out", str(out), "--seed", "4"])  # fmt: skip
+                     "--out", str(out), "--seed", "5"])  # fmt: skip
         assert code == 0
         card = json.loads((out / "card.json").read_text())
         trials = httpx.get(f"{service.url}/v1/trials", params={"source": "human"}).json()
@@ -99,7 +102,7 @@ def test_demonstrations_on_the_simulated_cell_become_the_prior_of_a_fresh_store(
         ]
     finally:
         service.stop()
-    assert card["seed"] == 4 and "--per-csst 1" in card["command"]
+    assert card["seed"] == 5 and "--per-csst 1" in card["command"]
     [row] = card["cssts"]
     assert (row["k"], row["l"]) == ("bottom_hem", "bottom_hem")
     if row["unseen"]:  # the pair never showed within the Randomize limit: nothing stored
