@@ -462,7 +462,7 @@ class SimCell:
                 while True:
                     tries += 1
                     if tries > max_tries:
-                        raise RuntimeError(f"Randomize failed {max_tries} times in a row")
+                        raise RuntimeError(f"Randomize: {max_tries} tries, too many failed drops")
                     point = world.random_garment_point(rng)
                     # (drawn only when asked for: with every spread at 0 the drops are
                     # those of a cell without them, draw for draw)

@@ -134,11 +134,11 @@ async def grasp(request: Request) -> GraspResponse:
         data, form = await read_upload(request)
         # One trip through the thread pool for the CPU part: decoding, the checks of the
         # fields, detection and the garment map's work, in the order a refusal is chosen.
-        policy, seed, image, detected = await run_in_threadpool(analyse_upload, request, data, form)
+        policy, seed, cell, image, detected = await run_in_threadpool(
+            analyse_upload, request, data, form
+        )
         if detected is None:  # a mask policy: no detector, no matrix, the garment mask alone
             settings = request.app.state.settings
-            field = form.get("cell")  # text by now: analyse_upload refused a file
-            cell = field if isinstance(field, str) and field else None
             background, version = await in_session(
                 request,
                 lambda session: (
@@ -175,11 +175,11 @@ async def grasp(request: Request) -> GraspResponse:
 
 def analyse_upload(
     request: Request, data: bytes, form: FormData
-) -> tuple[str, int | None, np.ndarray, Any]:
+) -> tuple[str, int | None, str | None, np.ndarray, Any]:
     """The CPU part of an image request, in a worker thread: the image decoded, the form's
-    fields checked, and for a detector policy the candidates, the timing and the garment map
-    (thresholded at ``grasp_garment_threshold``, the candidates kept on the cloth); None in
-    their place for a mask policy."""
+    fields checked (policy, seed, cell), and for a detector policy the candidates, the timing
+    and the garment map (thresholded at ``grasp_garment_threshold``, the candidates kept on
+    the cloth); None in their place for a mask policy."""
     settings = request.app.state.settings
     image = decode_upload(data, settings.max_image_pixels)
     values = text_fields(form, ("policy", "cell", "garment_id", "seed"))
@@ -192,13 +192,14 @@ def analyse_upload(
             "invalid-request",
         )
     seed = _int_or_none(values["seed"])
+    cell = values["cell"] or None
     if policy in MASK_POLICIES:
-        return policy, seed, image, None
+        return policy, seed, cell, image, None
     candidates, timing, garment = detect_for_policy(request, image, policy)
     if garment is not None:
         garment = garment.at(settings.grasp_garment_threshold)
         candidates = on_cloth(candidates, garment)
-    return policy, seed, image, (candidates, timing, garment)
+    return policy, seed, cell, image, (candidates, timing, garment)
 
 
 def on_cloth(candidates: dict, garment) -> dict:
