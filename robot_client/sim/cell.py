@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 from typing import TYPE_CHECKING, Literal
 
@@ -367,6 +368,20 @@ class SimCell:
             self._cell = cell
         return self._cell
 
+    @contextmanager
+    def _primitive_params(self, **update):
+        """The cell's primitive parameters with ``update`` (None values left out) for the
+        duration of the block, its own again after it."""
+        cell = self.cell
+        kept = cell.params
+        changes = {k: v for k, v in update.items() if v is not None}
+        if changes:
+            cell.params = kept.model_copy(update=changes)
+        try:
+            yield
+        finally:
+            cell.params = kept
+
     def graspable(self, a_xy, b_xy, margin_m: float = 0.005) -> tuple[np.ndarray, np.ndarray]:
         """Two table points as the cell's grippers can take them: moved apart along their
         line, about their midpoint, to the safety limits' minimum separation (+ ``margin_m``)
@@ -401,13 +416,10 @@ class SimCell:
             a, b = sorted((int(v) for v in vertices), key=lambda v: x[v, 0])
             self.left_gripper.next_vertex, self.right_gripper.next_vertex = a, b
             left_xy, right_xy = x[a, :2], x[b, :2]
-        kept = cell.params
-        if params is not None:
-            cell.params = kept.model_copy(update={"fling": params})
         try:
-            outcome = cell.grasp_and_fling_at(left_xy, right_xy)
+            with self._primitive_params(fling=params):
+                outcome = cell.grasp_and_fling_at(left_xy, right_xy)
         finally:
-            cell.params = kept
             self.left_gripper.next_vertex = self.right_gripper.next_vertex = None
         detail = outcome.detail
         if outcome.outcome == "grasp_failure":
@@ -445,48 +457,52 @@ class SimCell:
         motion fails is drawn again (at most ``max_tries`` times in all) and not counted.
         At most ``max_repeats`` drops.
         """
-        cell = self.cell
         world = self.world
-        cfg = world.config
-        params = params or cfg.primitives.randomize
+        params = params or world.config.primitives.randomize
         rng = world.rng if rng is None else rng
         grippers = (self.left_gripper, self.right_gripper)
-        kept = cell.params
-        cell.params = kept.model_copy(update={"randomize": params})
         for g in grippers:
             g.rng = rng
         try:
-            ncov = world.ncov()
-            tries = 0
-            for repeat in range(1, params.max_repeats + 1):
-                while True:
-                    tries += 1
-                    if tries > max_tries:
-                        raise RuntimeError(f"Randomize: {max_tries} tries, too many failed drops")
-                    point = world.random_garment_point(rng)
-                    # (drawn only when asked for: with every spread at 0 the drops are
-                    # those of a cell without them, draw for draw)
-                    height = params.lift_height_m
-                    if cfg.randomize_height_spread_m > 0:
-                        height += rng.uniform(-1, 1) * cfg.randomize_height_spread_m
-                    release_xy = cfg.table_center
-                    if cfg.randomize_release_spread_m > 0:
-                        release_xy = release_xy + rng.normal(0.0, cfg.randomize_release_spread_m, 2)
-                    if cfg.randomize_twist:
-                        turn = float(rng.uniform(0.0, 2 * math.pi))
-                        for g in grippers:
-                            g.next_release_turn = turn
-                    outcome = cell.randomize_at(point, release_xy=release_xy, lift_height_m=height)
-                    for g in grippers:
-                        g.next_release_turn = None
-                    if outcome.ok:
-                        break
+            with self._primitive_params(randomize=params):
                 ncov = world.ncov()
-                if ncov < params.ncov_threshold:
-                    return RandomizeResult(ncov, repeat, True)
-            return RandomizeResult(ncov, params.max_repeats, False)
+                tries = 0
+                for repeat in range(1, params.max_repeats + 1):
+                    while True:
+                        tries += 1
+                        if tries > max_tries:
+                            raise RuntimeError(f"Randomize: {max_tries} tries, too many failed")
+                        if self._drop(params, rng).ok:
+                            break
+                    ncov = world.ncov()
+                    if ncov < params.ncov_threshold:
+                        return RandomizeResult(ncov, repeat, True)
+                return RandomizeResult(ncov, params.max_repeats, False)
         finally:
-            cell.params = kept
             for g in grippers:
                 g.rng = None
+                g.next_release_turn = None
+
+    def _drop(self, params: RandomizeParams, rng: np.random.Generator):
+        """One Randomize drop at a random garment point, its height, release point and turn
+        drawn from ``rng`` in that order (``crumple``)."""
+        cfg = self.world.config
+        point = self.world.random_garment_point(rng)
+        # (drawn only when asked for: with every spread at 0 the drops are those of a cell
+        # without them, draw for draw)
+        height = params.lift_height_m
+        if cfg.randomize_height_spread_m > 0:
+            height += rng.uniform(-1, 1) * cfg.randomize_height_spread_m
+        release_xy = cfg.table_center
+        if cfg.randomize_release_spread_m > 0:
+            release_xy = release_xy + rng.normal(0.0, cfg.randomize_release_spread_m, 2)
+        grippers = (self.left_gripper, self.right_gripper)
+        if cfg.randomize_twist:
+            turn = float(rng.uniform(0.0, 2 * math.pi))
+            for g in grippers:
+                g.next_release_turn = turn
+        try:
+            return self.cell.randomize_at(point, release_xy=release_xy, lift_height_m=height)
+        finally:
+            for g in grippers:
                 g.next_release_turn = None
