@@ -229,3 +229,17 @@ def test_sis_ucb_tries_the_untried_csst_first(client):
     body = grasp(client, {"crossings": SHOULDERS + HEMS}, policy="sis-ucb").json()
     assert body["csst"] == ["bottom_hem", "bottom_hem"] and body["trials"] == 0
     assert grasp(client, {"crossings": SHOULDERS + HEMS}).json()["csst"] == ["shoulder", "shoulder"]
+
+
+def test_a_file_posted_as_the_cell_field_is_refused_and_stores_nothing(client):
+    before = client.get("/v1/decision-matrix").json()["version"]
+    r = client.post(
+        "/v1/grasp",
+        data={"policy": "mask-random"},
+        files={
+            "image": ("i.png", shirt_png(), "image/png"),
+            "cell": ("cell.txt", b"sim", "text/plain"),
+        },
+    )
+    assert r.status_code == 422 and "'cell' must be text, not a file" in r.json()["detail"]
+    assert client.get("/v1/decision-matrix").json()["version"] == before
