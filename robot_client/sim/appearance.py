@@ -18,6 +18,7 @@ carrying it is visible, which is what the depth-tested labels (``labels.py``) ma
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -398,7 +399,9 @@ def _add_objects_against_garment(
     In the aRTF photographs a black power strip and its cables touch the shirt, so the
     camera sees dark fabric-like stripes running into the garment's outline. The garment
     is drawn over the table, so what lies under it is hidden and the rest meets its edge.
-    Two tables in five carry one or two such objects, 0.12–0.38 m from ``centre_xy``.
+    Two tables in five carry one or two such objects, 0.12–0.38 m from ``centre_xy``; half
+    of the objects have a tangle of light cables and a plug at one end
+    (``_paint_cable_tangle``), as the strip at the top of the aRTF photographs has.
     """
     if rng.random() >= 0.4:
         return
@@ -426,6 +429,51 @@ def _add_objects_against_garment(
             heading += rng.normal(0, 0.3)
             pts.append(pts[-1] + 0.02 * np.array([np.cos(heading), np.sin(heading)]))
         _paint_cable(tex, to_px(np.array(pts)), float(rng.uniform(0.03, 0.2)), rng)
+        if rng.random() < 0.5:
+            other_end = 2 * centre - end
+            _paint_cable_tangle(tex, rng, to_px, other_end, np.radians(angle) + np.pi)
+
+
+def _paint_cable_tangle(
+    tex: np.ndarray,
+    rng: np.random.Generator,
+    to_px: Callable[[np.ndarray], np.ndarray],
+    anchor: np.ndarray,
+    heading: float,
+) -> None:
+    """A bundle of 3–7 light cables from ``anchor`` (m) and a white plug among them.
+
+    Each cable is a curly random walk (1.2 cm steps, turns of 0.5 rad, now and then a
+    loop), white to mid grey, drawn 1–2 texels wide with a darker rim so it reads as a
+    thin cylinder: what a detector trained on clean tables takes for a seam or for cloth.
+    """
+    ends = []
+    for _ in range(int(rng.integers(3, 8))):
+        h = heading + rng.normal(0, 0.9)
+        pts = [np.asarray(anchor, float) + rng.normal(0, 0.01, 2)]
+        loop = 0
+        for _ in range(int(rng.integers(12, 45))):
+            if loop == 0 and rng.random() < 0.08:
+                loop = int(rng.integers(6, 12)) * (1 if rng.random() < 0.5 else -1)
+            if loop:
+                h += np.sign(loop) * 2 * np.pi / 9
+                loop -= int(np.sign(loop))
+            else:
+                h += rng.normal(0, 0.5)
+            pts.append(pts[-1] + 0.012 * np.array([np.cos(h), np.sin(h)]))
+        ends.append(pts[-1])
+        px = np.round(to_px(np.array(pts))).astype(np.int32)
+        grey = float(rng.uniform(0.55, 0.97))
+        width = int(rng.integers(1, 3))
+        rim = grey * float(rng.uniform(0.55, 0.8))
+        cv2.polylines(tex, [px], False, (rim, rim, rim), thickness=width + 1, lineType=cv2.LINE_AA)
+        cv2.polylines(tex, [px], False, (grey, grey, grey), thickness=width, lineType=cv2.LINE_AA)
+    plug = ends[int(rng.integers(len(ends)))]
+    rect = cv2.boxPoints(
+        ((0.0, 0.0), (rng.uniform(0.02, 0.04), rng.uniform(0.015, 0.025)), rng.uniform(0, 180))
+    )
+    white = float(rng.uniform(0.85, 0.98))
+    cv2.fillPoly(tex, [np.round(to_px(rect + plug)).astype(np.int32)], (white, white, white))
 
 
 def _paint_cable(

@@ -47,6 +47,26 @@ def test_some_tables_have_a_dark_object_against_the_garment():
         if painted.any():
             near += 1
             # It reaches into the garment's disc, and it is dark (a power strip, a cable).
-            assert painted[d < 0.42].any(), seed
-            assert tex[painted].mean() < 0.4, seed
+            dark = tex.max(axis=2) < 0.3
+            assert (dark & (d < 0.42)).any(), seed
+            assert dark.sum() > 0.3 * painted.sum(), seed
     assert 3 <= near <= 14  # two tables in five
+
+
+def test_some_objects_against_the_garment_have_a_tangle_of_light_cables():
+    origin, size = (-1.0, -1.0), round(2.0 / TABLE_TEXEL_M) + 1
+    d = _distances(size)
+    tangles = objects = 0
+    for seed in range(40):
+        tex = np.full((size, size, 3), 0.5, np.float32)  # a darker table than the cables
+        _add_objects_against_garment(tex, np.random.default_rng(seed), origin, (0.0, 0.0))
+        objects += bool((tex.max(axis=2) < 0.3).any())
+        light = tex.min(axis=2) > 0.52
+        if light.any():
+            tangles += 1
+            # Thin cables, not a slab: spread over several centimetres near the garment.
+            ys, xs = np.nonzero(light)
+            assert np.ptp(xs) * TABLE_TEXEL_M > 0.05 or np.ptp(ys) * TABLE_TEXEL_M > 0.05, seed
+            assert d[light].min() < 0.9, seed
+            assert (tex[light].min(axis=1) > 0.84).any(), seed  # the white plug
+    assert 0 < tangles < objects  # half of the objects, not all
