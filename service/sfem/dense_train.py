@@ -510,16 +510,27 @@ def crossing_box_side(samples: list[Sample], scale: float) -> float:
 def load_initial_weights(model: DenseSeamNet, folder: Path, config: DenseTrainConfig) -> dict:
     """Load a trained model folder's ``checkpoint.pt`` into ``model`` (``--init``).
 
-    The network must be the same (task, width, stride, heads); returns what the card
-    records of the starting model: its folder, checkpoint hash and how it was trained.
+    The network must be the same (task, width, stride, heads), with one exception: an SCD2
+    run may start from an SLE+SCD1 folder of the same width and stride. The seam-map is
+    the camera image with the seam lines drawn on it, so the encoder–decoder and the
+    crossing head of SCD1 are a start that already finds crossings; its seam and garment
+    heads, which SCD2 has not, are left out. Returns what the card records of the starting
+    model: its folder, checkpoint hash, how it was trained and which weights it gave.
     """
     card_path = folder / "card.json"
     if not card_path.exists():
         raise FileNotFoundError(f"--init: {card_path} not found: give a trained model folder")
     base = DenseModelCard.load(folder)
-    if base.task != config.task:
+    transfer = config.task == "scd2" and base.task == "sle+scd1"
+    if base.task != config.task and not transfer:
         raise ValueError(f"--init: {folder} is a {base.task} model, this run trains {config.task}")
-    if base.config != config.dense_config:
+    shared = ("base_channels", "stride", "head_channels", "in_channels", "crossing_types")
+    mismatch = (
+        any(getattr(base.config, k) != getattr(config.dense_config, k) for k in shared)
+        if transfer
+        else base.config != config.dense_config
+    )
+    if mismatch:
         raise ValueError(
             f"--init: {folder}'s network {base.config.model_dump()} differs from this run's "
             f"{config.dense_config.model_dump()} (match --base-channels and the heads)"
@@ -530,7 +541,16 @@ def load_initial_weights(model: DenseSeamNet, folder: Path, config: DenseTrainCo
         raise ValueError(
             f"--init: {checkpoint} is not a version {DENSE_CHECKPOINT_VERSION} checkpoint"
         )
-    model.load_state_dict(state["model"])
+    weights = state["model"]
+    if transfer:
+        own = model.state_dict()
+        weights = {k: v for k, v in weights.items() if k in own}
+        missing = sorted(set(own) - set(weights))
+        if missing:
+            raise ValueError(f"--init: {folder} lacks {missing[:3]} of this run's network")
+        left_out = sorted({k.split(".")[0] for k in state["model"] if k not in own})
+        print(f"--init: SCD2 from the SLE+SCD1 {folder}, without its {', '.join(left_out)}")
+    model.load_state_dict(weights)
     print(f"--init: starting from {folder} (best epoch {base.best_epoch} of its run)")
     return {
         "folder": str(folder),
@@ -543,6 +563,8 @@ def load_initial_weights(model: DenseSeamNet, folder: Path, config: DenseTrainCo
         "train_seconds": base.train_seconds,
         "best_val_score": base.best_val_score,
         "init_from": base.init_from,
+        "task": base.task,
+        "weights": "encoder-decoder and crossing head" if transfer else "all",
     }
 
 

@@ -321,6 +321,31 @@ def test_init_refuses_another_network_or_a_missing_folder(trained, data, tmp_pat
         train_dense(tiny(data, tmp_path / "b", epochs=1, init=str(tmp_path / "none")))
 
 
+def test_scd2_can_start_from_the_sle_scd1_network_without_its_seam_and_garment_heads(
+    trained, data, tmp_path
+):
+    base, base_card = trained
+    card = quiet_train(tiny(data, tmp_path, task="scd2", epochs=1, lr=1e-12, init=str(base)))
+    assert card.init_from is not None
+    assert card.init_from["task"] == "sle+scd1"
+    assert card.init_from["weights"] == "encoder-decoder and crossing head"
+    assert card.init_from["checkpoint_sha256"] == base_card.files_sha256["checkpoint.pt"]
+    before = torch.load(base / "checkpoint.pt", weights_only=True)["model"]
+    after = torch.load(tmp_path / "checkpoint.pt", weights_only=True)["model"]
+    assert not any(k.startswith(("sle_head", "garment_head")) for k in after)
+    for key in ("stem.conv.weight", "scd_head.0.conv.weight"):
+        candidates = [k for k in after if k.startswith(key.split(".")[0]) and "weight" in k]
+        name = key if key in after else candidates[0]
+        assert torch.allclose(before[name], after[name], atol=1e-6), name
+    # An SLE+SCD1 run cannot start from an SCD2 folder, nor SCD2 from another width.
+    with pytest.raises(ValueError, match="is a scd2 model"):
+        train_dense(tiny(data, tmp_path / "a", epochs=1, init=str(tmp_path)))
+    with pytest.raises(ValueError, match="differs"):
+        train_dense(
+            tiny(data, tmp_path / "b", task="scd2", epochs=1, base_channels=8, init=str(base))
+        )
+
+
 def test_a_model_that_predicts_nothing_is_reported(data, tmp_path):
     # one step at a tiny learning rate: the heads stay at their prior, below every threshold
     with pytest.warns(UserWarning, match="predicts nothing"):
