@@ -51,6 +51,10 @@ class ClothEngine(Protocol):
         """Place the garment (velocities default to zero); grasps are kept."""
         ...
 
+    def restart(self, positions: np.ndarray) -> None:
+        """Start anew from ``positions`` at rest: as a fresh engine would, whatever ran before."""
+        ...
+
     def grasp(self, vertex: int) -> None:
         """Make a vertex kinematic at its current position."""
         ...
@@ -227,6 +231,10 @@ class PbdEngine:
     @property
     def n_vertices(self) -> int:
         return self._n
+
+    def restart(self, positions: np.ndarray) -> None:
+        self.set_state(positions)
+        self._substep = 0  # the normals' schedule, as from construction
 
     def set_state(self, positions: np.ndarray, velocities: np.ndarray | None = None) -> None:
         positions = np.asarray(positions, dtype=float)

@@ -222,11 +222,17 @@ class SimWorld:
         return self.engine.positions
 
     def reset_flat(self) -> None:
-        """Release both grippers and lay the garment in its flattened reference state."""
+        """Release both grippers and lay the garment in its flattened reference state.
+
+        The part of a substep that the last trajectory left unsimulated is dropped too, so
+        that the same draws from the flat state give the same state in a fresh world and in
+        one that has run before.
+        """
         for side in SIDES:
             if self.grippers[side].vertex is not None:
                 self.release(side)
-        self.engine.set_state(self.flat_positions)
+        self.engine.restart(self.flat_positions)
+        self._substep_debt = 0.0
 
     def coverage(self) -> float:
         """True coverage of the current state, in m² (see ``coverage_area``)."""

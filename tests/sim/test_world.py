@@ -128,6 +128,27 @@ def test_no_two_randomize_seeds_give_the_same_state_and_a_trial_repeated_varies(
     assert not np.allclose(drops[0], drops[1], atol=1e-3)
 
 
+def test_a_seed_gives_the_same_state_in_a_world_that_has_run_before():
+    """Only the seed's draws decide a Randomize state, not what the world simulated before."""
+    params = RandomizeParams(max_repeats=1)
+    world = _world(edge=0.07)
+    sim = SimCell.around(world)
+    world.reset_flat()
+    sim.crumple(params, np.random.default_rng(0))
+    first = world.positions
+    world.reset_flat()
+    sim.crumple(params, np.random.default_rng(5))
+    other = world.positions
+    world.reset_flat()
+    sim.crumple(params, np.random.default_rng(0))
+    assert np.array_equal(world.positions, first)
+    assert not np.allclose(other, first, atol=1e-3)
+    fresh = _world(edge=0.07)
+    fresh.reset_flat()
+    SimCell.around(fresh).crumple(params, np.random.default_rng(0))
+    assert np.array_equal(fresh.positions, first)
+
+
 def _mean_fling_ncov(choice: str, seeds, edge: float) -> float:
     world = _world(edge=edge)
     sim = SimCell.around(world)
