@@ -16,7 +16,10 @@
 
 Look k samples its appearance with the seed ``--look-seed`` + k (1000 by default); the
 crumpled looks take the states of the first ``--looks`` / 2 seeds, so ``--seeds 10`` is
-enough for the 20 looks, another ``--look-seed`` a fresh sample of looks.
+enough for the 20 looks, another ``--look-seed`` a fresh sample of looks. ``--looks-only``
+skips part 1 and crumples only the seeds that the crumpled looks take (the same states:
+``SimWorld.reset_flat`` makes a state independent of what the world ran before);
+``--only 0 18`` runs those looks alone.
 """
 
 from __future__ import annotations
@@ -60,10 +63,27 @@ def variety(cell: SimCell, seeds: int, max_repeats: int) -> list[np.ndarray]:
     return states
 
 
-def looks(cell_options: dict, states: list[np.ndarray], n: int, look_seed: int = 1000) -> None:
+def crumpled_states(cell: SimCell, seeds: list[int], max_repeats: int) -> dict[int, np.ndarray]:
+    """The state of Randomize with each of ``seeds``, each from the flat garment."""
+    params = RandomizeParams(max_repeats=max_repeats)
+    states = {}
+    for seed in seeds:
+        cell.world.reset_flat()
+        cell.crumple(params, np.random.default_rng(seed))
+        states[seed] = cell.world.positions
+    return states
+
+
+def looks(
+    cell_options: dict,
+    states: dict[int, np.ndarray],
+    n: int,
+    look_seed: int = 1000,
+    only: list[int] | None = None,
+) -> None:
     ious, plain = [], []
-    for k in range(n):
-        crumpled = k % 2 == 0 and k // 2 < len(states)
+    for k in range(n) if only is None else only:
+        crumpled = k % 2 == 0 and k // 2 in states
         cell = SimCell(**{**cell_options, "seed": look_seed + k})
         positions = states[k // 2] if crumpled else cell.world.flat_positions
         render = cell.camera.render(positions)
@@ -78,7 +98,7 @@ def looks(cell_options: dict, states: list[np.ndarray], n: int, look_seed: int =
             flush=True,
         )
     print(
-        f"{n} looks: IoU with the posted background min {min(ious):.3f}, mean {np.mean(ious):.3f}; "
+        f"{len(ious)} looks: IoU with the posted background min {min(ious):.3f}, mean {np.mean(ious):.3f}; "
         f"without a reference min {min(plain):.3f}, mean {np.mean(plain):.3f}"
     )
 
@@ -94,11 +114,23 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--garment", default="tshirt")
     parser.add_argument("--edge-length", type=float, default=0.04)
     parser.add_argument("--imgsz", type=int, default=640)
+    parser.add_argument(
+        "--looks-only",
+        action="store_true",
+        help="skip part 1; crumple only the seeds that the crumpled looks take",
+    )
+    parser.add_argument("--only", type=int, nargs="+", help="run only these looks k (part 2)")
     args = parser.parse_args(argv)
     options = {"garment": args.garment, "edge_length_m": args.edge_length, "imgsz": args.imgsz}
-    states = variety(SimCell(**options), args.seeds, args.max_repeats) if args.seeds else []
+    chosen = list(range(args.looks)) if args.only is None else args.only
+    if args.looks_only:
+        needed = sorted({k // 2 for k in chosen if k % 2 == 0 and k // 2 < args.seeds})
+        states = crumpled_states(SimCell(**options), needed, args.max_repeats)
+    else:
+        listed = variety(SimCell(**options), args.seeds, args.max_repeats) if args.seeds else []
+        states = dict(enumerate(listed))
     if args.looks:
-        looks(options, states, args.looks, args.look_seed)
+        looks(options, states, args.looks, args.look_seed, args.only)
 
 
 if __name__ == "__main__":
