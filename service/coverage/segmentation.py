@@ -8,8 +8,10 @@ from SAM; this module computes it from colour alone, in CIELAB, in one of two wa
   shadow scales the three RGB channels of the table by one factor (also after a power-law
   camera curve), so a change is the garment where the capture is brighter than the
   table, far darker than any shadow, or of another chromaticity (the residual after the
-  best neutral scaling); a neutral darkening is the garment's shadow, unless the garment
-  encloses it (a print or a shaded fold that happens to match a darker table);
+  best neutral scaling; a clipped table channel is rebuilt from the table's chromaticity,
+  one material under one light); a neutral darkening is the garment's shadow, unless the
+  garment encloses it (a print or a shaded fold that happens to match a darker table) or
+  its colour is the nearby garment's rather than the table's (a fold turned from the light);
 * without one: the table is a quadratic colour surface (uneven light, vignetting) fitted
   by trimmed least squares to the ring around the image centre; the garment is what
   differs from that surface, clear of the image frame, refined by GrabCut, which learns
@@ -106,6 +108,14 @@ class SegmentationParams:
     """See ``edge_band``."""
     saturated: float = 250.0
     """With a reference: a table channel at or above this (0..255) is taken as clipped."""
+    garment_colour_sigma: float = 4.0
+    """With a reference: Gaussian sigma (working px) of the nearby garment's chromaticity
+    that a pixel next to it is compared with (:func:`_grow_by_garment_colour`)."""
+    garment_colour_margin: float = 1.5
+    """With a reference: a pixel is garment when the garment's colour explains it better
+    than the shadowed table's by this many times the residual's image median."""
+    garment_colour_rounds: int = 3
+    """With a reference: rounds of that growth, each from the garment found so far."""
     enclosed_change_fraction: float = 0.5
     """With a reference: a hole of any size in which this fraction of pixels differs from
     the reference (darker or changed) is garment; holes of the unchanged table are not."""
@@ -213,17 +223,20 @@ def _segment_with_reference(
     The garment is the changed pixels, opened and closed, within the main region of all the
     pixels that differ from the reference (the component rule of :func:`_clean`: the cell's
     clutter and objects are in the reference too, so only the garment and its shadow
-    differ); then the neutral darkening in its narrow concavities and holes, and the outline
-    placed at the half-way point of the transition (:func:`_place_edge`).
+    differ); then the pixels next to it of the garment's colour rather than the table's
+    (:func:`_grow_by_garment_colour`: its folds turned from the light), the neutral
+    darkening in its narrow concavities and holes, and the outline placed at the half-way
+    point of the transition (:func:`_place_edge`). Where the reference is clipped, B is
+    rebuilt from the table's chromaticity around it (:func:`_unclipped_table`).
     """
     image = _blurred_rgb(small, params.blur_sigma)
-    table = _blurred_rgb(small_background, params.blur_sigma)
+    table = _unclipped_table(_blurred_rgb(small_background, params.blur_sigma), params.saturated)
     diff = image - table
     brightness = diff.mean(axis=-1)
     noise = max(float(1.4826 * np.median(np.abs(brightness - np.median(brightness)))), 0.5)
     brighter = brightness > params.change_noise * noise
     darker = brightness < -params.change_noise * noise
-    gain, residual = _neutral_fit(image, table, params.saturated)
+    gain, residual = _neutral_fit(image, table)
     sure = (
         (np.linalg.norm(residual, axis=-1) > params.chroma_delta)
         | brighter
@@ -242,6 +255,7 @@ def _segment_with_reference(
     differs = changed | darker
     region = _clean(differs, lab, params)
     garment = _open_close(changed.astype(np.uint8), params).astype(bool) & region
+    garment = _grow_by_garment_colour(image, residual, garment, sure & garment, params)
     if params.bay_radius > 0:
         closed = _padded_close(garment.astype(np.uint8), params.bay_radius).astype(bool)
         garment |= closed & differs
@@ -255,26 +269,96 @@ def _segment_with_reference(
     return garment
 
 
-def _neutral_fit(
-    image: np.ndarray, table: np.ndarray, saturated: float
-) -> tuple[np.ndarray, np.ndarray]:
+def _grow_by_garment_colour(
+    image: np.ndarray,
+    residual: np.ndarray,
+    garment: np.ndarray,
+    source: np.ndarray,
+    params: SegmentationParams,
+) -> np.ndarray:
+    """Add the pixels next to the garment whose colour is the garment's rather than the table's.
+
+    A fold turned from the light is the fabric's colour, darker; a shadow is the table's,
+    darker. So a pixel is garment when the nearby garment's chromaticity (``source``, the
+    pixels changed for sure, averaged within a Gaussian of ``garment_colour_sigma``)
+    scaled by the best gain explains it better than the table's does (the residual of
+    :func:`_neutral_fit`), by ``garment_colour_margin`` times the residual's median over
+    the image (mostly table: camera noise and JPEG). The pixels added carry the colour on
+    for the next of ``garment_colour_rounds`` rounds.
+    """
+    d_table = np.linalg.norm(residual, axis=-1)
+    margin = max(1.0, params.garment_colour_margin * float(np.median(d_table)))
+    start = garment.copy()
+    mean = np.maximum(image.mean(axis=-1, keepdims=True), 1.0)
+    for _ in range(params.garment_colour_rounds):
+        known = source | (garment & ~start)
+        inner = cv2.erode(known.astype(np.uint8), _disk(1)).astype(np.float32)
+        support = cv2.GaussianBlur(inner, (0, 0), params.garment_colour_sigma)
+        chroma = cv2.GaussianBlur(
+            image / mean * inner[..., None], (0, 0), params.garment_colour_sigma
+        )
+        colour = chroma / np.maximum(support, 1e-6)[..., None]
+        k = (image * colour).sum(-1) / np.maximum((colour * colour).sum(-1), 1e-6)
+        d_garment = np.linalg.norm(image - k[..., None] * colour, axis=-1)
+        evidence = cv2.GaussianBlur((d_table - d_garment).astype(np.float32), (0, 0), 1.0)
+        grow = ~garment & (support > 0.05) & (evidence > margin)
+        if not grow.any():
+            break
+        garment = garment | grow
+    return garment
+
+
+def _neutral_fit(image: np.ndarray, table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The neutral gain k (H, W) that best maps ``table`` onto ``image`` and the residual.
 
     A table channel at or above ``saturated`` is clipped: its true value is at least the
-    one recorded, so in a shadow the capture's channel is at least k times it. Such a
-    channel does not enter the gain, and only a capture darker than that bound counts in
-    its residual; where all three are clipped the gain is the largest one consistent
-    with them.
+    one recorded, and the table's colour there is rebuilt (:func:`_unclipped_table`) from
+    the chromaticity of the unclipped table around it, since one material under one light
+    has one chromaticity wherever it is brighter or darker. The gain is then the least
+    squares one over the three channels, and the residual is what no gain explains.
+    """
+    gain = (image * table).sum(-1) / np.maximum((table * table).sum(-1), 6.5)
+    residual = image - gain[..., None] * table
+    return gain.astype(np.float32), residual.astype(np.float32)
+
+
+def _unclipped_table(table: np.ndarray, saturated: float) -> np.ndarray:
+    """The table's RGB with its clipped channels (at or above ``saturated``) rebuilt.
+
+    The chromaticity (RGB over its mean) of a clipped pixel is that of the bright
+    unclipped table around it: the average, within a Gaussian of an eighth of the image,
+    of the pixels with no clipped channel and every channel above ``0.6 * saturated``
+    (table, not the dark or coloured objects on it), else the median of those over the
+    image, else neutral. Its scale is the one that fits its unclipped channels, and at
+    least the one that reaches every recorded clipped value (a clipped channel records a
+    lower bound): a pixel with all three clipped becomes the dimmest table of that
+    chromaticity consistent with what was recorded.
     """
     clipped = table >= saturated
-    free = (~clipped).astype(np.float32)
-    num = (image * table * free).sum(-1)
-    den = (table * table * free).sum(-1)
-    bound = np.where(clipped, image / np.maximum(table, 1.0), np.inf).min(axis=-1)
-    gain = np.where(den > 6.5, num / np.maximum(den, 6.5), np.minimum(bound, 1.0))
-    residual = image - gain[..., None] * table
-    residual = np.where(clipped, np.minimum(residual, 0.0), residual)
-    return gain.astype(np.float32), residual.astype(np.float32)
+    if not clipped.any():
+        return table
+    mean = np.maximum(table.mean(axis=-1, keepdims=True), 1.0)
+    chroma = table / mean
+    bright = (~clipped.any(axis=-1)) & (table.min(axis=-1) > 0.6 * saturated)
+    if bright.any():
+        fallback = np.median(chroma[bright], axis=0)
+        sigma = max(table.shape[:2]) / 8.0
+        weight = bright.astype(np.float32)
+        support = cv2.GaussianBlur(weight, (0, 0), sigma)
+        local = cv2.GaussianBlur(chroma * weight[..., None], (0, 0), sigma)
+        local = local / np.maximum(support, 1e-6)[..., None]
+        near = (support > 1e-3)[..., None]
+        colour = np.where(near, local, fallback)
+    else:
+        colour = np.ones_like(table)
+    free = ~clipped
+    num = (table * colour * free).sum(-1)
+    den = (colour * colour * free).sum(-1)
+    scale = np.where(den > 0, num / np.maximum(den, 1e-6), 0.0)
+    bound = np.where(clipped, table / np.maximum(colour, 1e-3), 0.0).max(axis=-1)
+    scale = np.maximum(scale, bound)
+    rebuilt = np.where(clipped, np.maximum(table, scale[..., None] * colour), table)
+    return rebuilt.astype(np.float32)
 
 
 def _blurred_rgb(rgb: np.ndarray, sigma: float) -> np.ndarray:
@@ -321,12 +405,14 @@ def _place_edge(garment: np.ndarray, change: np.ndarray, band: int, fraction: fl
     """Decide the pixels within ``band`` of the outline by their share of the interior's change.
 
     A blurred step crosses half its height at the true edge; the interior's change is its
-    average over the garment eroded by 4 px, within a Gaussian of 4 px around each pixel.
+    average over the garment eroded by 3 px, within a Gaussian of 2 px around each pixel:
+    the garment's rim next to the edge (a shaded fold at the outline changes the table
+    less than the lit garment behind it), not the whole interior.
     """
     g = garment.astype(np.uint8)
-    interior = cv2.erode(g, _disk(4)).astype(np.float32)
-    support = cv2.GaussianBlur(interior, (0, 0), 4.0)
-    level = cv2.GaussianBlur(change * interior, (0, 0), 4.0) / np.maximum(support, 1e-6)
+    interior = cv2.erode(g, _disk(3)).astype(np.float32)
+    support = cv2.GaussianBlur(interior, (0, 0), 2.0)
+    level = cv2.GaussianBlur(change * interior, (0, 0), 2.0) / np.maximum(support, 1e-6)
     near = (cv2.dilate(g, _disk(band)) > 0) & (cv2.erode(g, _disk(band)) == 0) & (support > 1e-3)
     return np.where(near, change >= fraction * level, garment)
 

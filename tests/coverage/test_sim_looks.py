@@ -7,7 +7,10 @@ on a coarse mesh at 256 px, flat and folded (half as wide, one half lifted 5 cm)
 Seed 1003 is the look that gave IoU 0.79 when a darkening of the table within the shadow
 range counted as shadow (light grey shirt with a text print on a pink-white table); 1010
 and 1018 are crumpled text prints on grey tables whose cast shadows counted as garment
-(0.92 and 0.94 folded); 1001 is a plain shirt on a grey table.
+(0.92 and 0.94 folded); 1001 is a plain shirt on a grey table; 1008 is an all-over print
+on a pale yellow shirt on a white table clipped in two or three channels, which read as a
+shadow while a clipped channel was taken as free to be anything above the clip (0.92
+flat, 0.89 folded; the table's chromaticity from its unclipped pixels now bounds it).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ def _folded(cell: SimCell) -> np.ndarray:
     return positions
 
 
-@pytest.mark.parametrize("seed", [1001, 1003, 1010, 1018])
+@pytest.mark.parametrize("seed", [1001, 1003, 1008, 1010, 1018])
 def test_mask_with_the_empty_table_matches_the_renderer(seed: int) -> None:
     cell = SimCell(garment="tshirt", edge_length_m=0.08, imgsz=256, seed=seed)
     background = cell.empty_table_image()
