@@ -334,9 +334,7 @@ def test_scd2_can_start_from_the_sle_scd1_network_without_its_seam_and_garment_h
     after = torch.load(tmp_path / "checkpoint.pt", weights_only=True)["model"]
     assert not any(k.startswith(("sle_head", "garment_head")) for k in after)
     for key in ("stem.conv.weight", "scd_head.0.conv.weight"):
-        candidates = [k for k in after if k.startswith(key.split(".")[0]) and "weight" in k]
-        name = key if key in after else candidates[0]
-        assert torch.allclose(before[name], after[name], atol=1e-6), name
+        assert torch.allclose(before[key], after[key], atol=1e-6), key
     # An SLE+SCD1 run cannot start from an SCD2 folder, nor SCD2 from another width.
     with pytest.raises(ValueError, match="is a scd2 model"):
         train_dense(tiny(data, tmp_path / "a", epochs=1, init=str(tmp_path)))
