@@ -36,16 +36,23 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--garment", default="tshirt")
     parser.add_argument("--edge-length", type=float, default=0.04)
+    parser.add_argument(
+        "--physics",
+        nargs="+",
+        choices=("before", "current"),
+        default=["before", "current"],
+        help="which cells to run (the start state always comes from today's)",
+    )
     args = parser.parse_args(argv)
     worlds = {
         physics: grasp_choice.make_world(args.garment, args.edge_length, physics)
-        for physics in ("before", "current")
+        for physics in args.physics
     }
+    starts = worlds.get("current") or grasp_choice.make_world(args.garment, args.edge_length)
     for seed in args.seeds:
-        world = worlds["current"]
-        world.reset_flat()
-        SimCell.around(world).crumple(RandomizeParams(max_repeats=1), np.random.default_rng(seed))
-        state = world.positions
+        starts.reset_flat()
+        SimCell.around(starts).crumple(RandomizeParams(max_repeats=1), np.random.default_rng(seed))
+        state = starts.positions
         for physics, world in worlds.items():
             grasp_choice._restore(world, state)
             world.rng = np.random.default_rng(seed)

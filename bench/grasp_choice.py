@@ -125,6 +125,7 @@ BEFORE = SimWorldConfig(
     release_noise_m_s=0.0,
     grasp_noise_m=0.0,
     fling_start_back_m=0.25,
+    skip_settled_idle=False,
     primitives=PrimitiveParams(
         fling=FlingParams(**BEFORE_FLING), randomize=RandomizeParams(lift_speed_m_s=0.5)
     ),

@@ -141,12 +141,32 @@ def _bending_pairs(mesh: GarmentMesh) -> np.ndarray:
     return np.sort(pairs, axis=1)
 
 
+_AXES = np.arange(3)
+
+
 def _difference_matrix(i: np.ndarray, j: np.ndarray, n: int) -> sp.csr_matrix:
-    """Sparse (len(i), n) matrix D with (D @ p)[k] = p[j[k]] - p[i[k]]."""
-    k = np.arange(len(i))
-    return sp.csr_matrix(
-        (np.r_[-np.ones(len(i)), np.ones(len(j))], (np.r_[k, k], np.r_[i, j])), shape=(len(i), n)
-    )
+    """Sparse (len(i), n) matrix D with (D @ p)[k] = p[j[k]] - p[i[k]].
+
+    Built in CSR form directly (row k holds -1 at column i[k] and +1 at j[k]); the
+    collision pairs' matrices are rebuilt often, and the COO route sorts what needs none.
+    """
+    m = len(i)
+    indices = np.empty(2 * m, dtype=np.int64)
+    indices[0::2], indices[1::2] = i, j
+    data = np.empty(2 * m)
+    data[0::2], data[1::2] = -1.0, 1.0
+    return sp.csr_matrix((data, indices, np.arange(0, 2 * m + 1, 2)), shape=(m, n))
+
+
+def _scatter_matrix(i: np.ndarray, j: np.ndarray, n: int, at_i, at_j) -> sp.csc_matrix:
+    """Sparse (n, len(i)) matrix S whose column k holds ``at_i[k]`` at row i[k] and
+    ``at_j[k]`` at row j[k]: (S @ c)[v] sums what the pairs hand vertex v."""
+    m = len(i)
+    indices = np.empty(2 * m, dtype=np.int64)
+    indices[0::2], indices[1::2] = i, j
+    data = np.empty(2 * m)
+    data[0::2], data[1::2] = at_i, at_j
+    return sp.csc_matrix((data, indices, np.arange(0, 2 * m + 1, 2)), shape=(n, m))
 
 
 class PbdEngine:
@@ -332,6 +352,8 @@ class PbdEngine:
         self._force_matrix = sp.csr_matrix(
             (vals, (slot, force_rows)), shape=(len(kin), len(self._ci))
         )
+        # Both in one product: the first n rows move the vertices, the rest pull the grippers.
+        self._solve_and_force = sp.vstack([self._solve_matrix, self._force_matrix], format="csr")
 
     # --- dynamics ------------------------------------------------------------------
     def _refresh_normals(self, p: np.ndarray) -> None:
@@ -359,21 +381,24 @@ class PbdEngine:
         with np.errstate(divide="ignore", invalid="ignore"):
             share_i = np.where(total > 0, wi / total, 0.0)
             share_j = np.where(total > 0, wj / total, 0.0)
-        k = np.arange(len(pairs))
-        shape = (self._n, len(pairs))
         self._pair_difference = _difference_matrix(i, j, self._n)
-        self._pair_scatter = sp.csr_matrix(
-            (np.concatenate([-share_i, share_j]), (np.concatenate([i, j]), np.concatenate([k, k]))),
-            shape=shape,
-        )
-        self._pair_incidence = sp.csr_matrix(
-            (np.ones(2 * len(pairs)), (np.concatenate([i, j]), np.concatenate([k, k]))), shape=shape
-        )
+        self._pair_scatter = _scatter_matrix(i, j, self._n, -share_i, share_j)
+        self._pair_incidence = _scatter_matrix(i, j, self._n, 1.0, 1.0)
         self._n_pairs = len(pairs)
         self._x_at_rebuild = p.copy()
 
     def _needs_rebuild(self, p: np.ndarray) -> bool:
+        """Whether some pair may have come within the collision distance unseen.
+
+        The pairs depend only on differences of positions, so a motion shared by the whole
+        garment (a fling carries all of it) changes none: only the motion relative to the
+        garment's mean counts. Two vertices that each moved less than half the margin
+        relative to it came closer by less than the margin.
+        """
         moved = p - self._x_at_rebuild
+        if not np.isfinite(moved).all():
+            return True
+        moved = moved - moved.mean(axis=0)
         limit = 0.5 * self.params.collision_margin * self.collision_distance
         return bool(np.einsum("ij,ij->i", moved, moved).max() > limit * limit)
 
@@ -382,9 +407,11 @@ class PbdEngine:
         d = self._difference @ p
         length = np.sqrt(np.einsum("ij,ij->i", d, d))
         c = d * ((length - self._rest) / np.maximum(length, 1e-12))[:, None]
-        if len(self._kin):
-            pull += self._force_matrix @ c
-        return p + self._solve_matrix @ c
+        if not len(self._kin):
+            return p + self._solve_matrix @ c
+        out = self._solve_and_force @ c
+        pull += out[self._n :]
+        return p + out[: self._n]
 
     def _solve_tethers(self, p: np.ndarray, pull: np.ndarray) -> np.ndarray:
         """Project every free vertex back inside the fabric distance of each grasp."""
@@ -404,7 +431,9 @@ class PbdEngine:
         """Push apart non-neighbouring vertices closer than the collision distance."""
         if not self._n_pairs:
             return p
-        d = self._pair_difference @ p
+        # One product gives each pair's difference (d) and its motion in this substep (rel).
+        both = self._pair_difference @ np.hstack([p, p - self._x])
+        d, rel = both[:, :3], both[:, 3:]
         dist = np.sqrt(np.einsum("ij,ij->i", d, d))
         depth = np.maximum(self.collision_distance - dist, 0.0)
         if not depth.any():
@@ -413,7 +442,6 @@ class PbdEngine:
         n = np.where(dist[:, None] > 1e-9, d / np.maximum(dist, 1e-12)[:, None], [0.0, 0.0, 1.0])
         # Friction between layers: the relative sliding of the pair in this substep is
         # cut by at most mu times the normal correction (Coulomb, at position level).
-        rel = self._pair_difference @ (p - self._x)
         rel_t = rel - np.einsum("ij,ij->i", rel, n)[:, None] * n
         slide = np.sqrt(np.einsum("ij,ij->i", rel_t, rel_t))
         cut = np.minimum(1.0, self.params.self_friction * depth / np.maximum(slide, 1e-12))
@@ -441,9 +469,10 @@ class PbdEngine:
         idx = np.concatenate([i, j])
         corr = np.concatenate([(wi / total)[:, None] * c, -(wj / total)[:, None] * c])
         count = np.maximum(np.bincount(idx, minlength=self._n), 1).astype(float)
-        delta = np.stack(
-            [np.bincount(idx, corr[:, k], minlength=self._n) for k in range(3)], axis=1
-        )
+        # One bincount over the flattened (vertex, axis) slots sums each axis in the order
+        # of three per-axis bincounts.
+        slots = (3 * idx[:, None] + _AXES).ravel()
+        delta = np.bincount(slots, corr.ravel(), minlength=3 * self._n).reshape(self._n, 3)
         return p + delta / count[:, None]
 
     def _collide_table(self, p: np.ndarray) -> np.ndarray:

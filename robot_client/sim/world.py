@@ -76,6 +76,13 @@ class SimWorldConfig(BaseModel):
     grasp_noise_m: float = Field(
         0.004, ge=0, description="Standard deviation of where a gripper lands around its point"
     )
+    skip_settled_idle: bool = Field(
+        True,
+        description="While no gripper holds the garment and it has settled, the arms' moves "
+        "do not step the physics (nothing touches the cloth, so it lies as it is); the "
+        "simulated clock still runs. It halves the cost of a Grasp&Fling, whose approach "
+        "and retreat take as long as the fling",
+    )
     primitives: PrimitiveParams = PrimitiveParams()
 
     @property
@@ -396,16 +403,32 @@ class SimWorld:
             side: np.stack([np.interp(at, sample_t, path[:, k]) for k in range(3)], axis=1)
             for side, path in (("left", traj.left), ("right", traj.right))
         }
-        for s in range(steps):
-            for gripper in held:
-                self.engine.set_target(gripper.vertex, paths[gripper.side][s] + gripper.offset)
-            self.engine.step(1)
+        if held or not self.config.skip_settled_idle:
+            for s in range(steps):
+                for gripper in held:
+                    self.engine.set_target(gripper.vertex, paths[gripper.side][s] + gripper.offset)
+                self.engine.step(1)
+        else:
+            self._step_until_settled(steps)
         self.grippers["left"].position = traj.left[-1].copy()
         self.grippers["right"].position = traj.right[-1].copy()
         for gripper in held:
             # Land exactly on the last sample (the substep grid may stop a fraction short).
             self.engine.set_target(gripper.vertex, gripper.position + gripper.offset)
         self.time_s += steps * dt
+
+    def _step_until_settled(self, steps: int, chunk: int = 20) -> None:
+        """Up to ``steps`` substeps with nothing held: stepped until the garment settles.
+
+        Stepping in chunks is the same as stepping one by one (no target moves). Once the
+        engine judges the garment at rest, the rest of the substeps would only add the
+        jitter of vertices resting on one another, so they are not simulated.
+        """
+        done = 0
+        while done < steps and not self.engine.is_settled():
+            n = min(chunk, steps - done)
+            self.engine.step(n)
+            done += n
 
     def hold(self, seconds: float) -> None:
         """Keep the grippers still for a while."""
