@@ -94,6 +94,12 @@ class SegmentationParams:
     JPEG block, whose chroma errors change sign across it."""
     chroma_noise: float = 3.0
     """With a reference: the averaged residual must exceed this times its image median."""
+    jpeg_chroma_delta: float = 2.0
+    """With a reference: added to ``chroma_soft_delta`` times the share of pixels identical in
+    the capture and the reference (JPEG blocks coarse enough to absorb the sensor noise; a
+    block the garment's shadow changed then carries a chroma error of up to half a
+    quantisation step, which the image median, taken mostly on those identical pixels,
+    does not show)."""
     min_shadow_gain: float = 0.3
     """With a reference: a shadow keeps at least this fraction of the table's RGB values
     (cast shadow and contact darkening together); darker is garment."""
@@ -216,7 +222,8 @@ def _segment_with_reference(
       the noise, or darker with k below ``min_shadow_gain``;
     * changed, weaker evidence: the residual averaged over ``chroma_sigma`` (on the pixels
       away from the first kind, so the garment's own edge does not bleed into its shadow)
-      above ``chroma_soft_delta`` on a darker pixel, or above ``chroma_alone_delta``;
+      above ``chroma_soft_delta`` (raised where the frames are identical pixel for pixel:
+      :func:`_chroma_floor`) on a darker pixel, or above ``chroma_alone_delta``;
     * darker and neutral: the garment's cast shadow or contact darkening, or a part of the
       garment of the table's tint that only looks like one.
 
@@ -247,7 +254,10 @@ def _segment_with_reference(
     total = cv2.GaussianBlur(residual * weight[..., None], (0, 0), params.chroma_sigma)
     support = cv2.GaussianBlur(weight, (0, 0), params.chroma_sigma)
     averaged = np.linalg.norm(total / np.maximum(support, 1e-3)[..., None], axis=-1)
-    soft_bar = max(params.chroma_soft_delta, params.chroma_noise * float(np.median(averaged)))
+    soft_bar = max(
+        _chroma_floor(small, small_background, params),
+        params.chroma_noise * float(np.median(averaged)),
+    )
     weak = (
         (darker | (averaged > params.chroma_alone_delta)) & (averaged > soft_bar) & (support > 0.05)
     )
@@ -267,6 +277,24 @@ def _segment_with_reference(
         unexplained = np.linalg.norm(image - shadow * table, axis=-1)
         garment = _place_edge(garment, unexplained, params.edge_band, params.edge_fraction)
     return garment
+
+
+def _chroma_floor(
+    small: np.ndarray, small_background: np.ndarray, params: SegmentationParams
+) -> float:
+    """The lowest averaged chromaticity residual that counts as weak evidence of the garment.
+
+    A camera's sensor noise makes two frames of the same table differ almost everywhere;
+    a coarse JPEG quantisation absorbs that noise, and the unchanged table's blocks then
+    decode to the same pixels in both frames. There the residual is zero and says nothing
+    about a block that the garment's shadow changed: that block is quantised anew, and a
+    chroma DC step of a low quality (up to 2.6 levels per pixel in Cb and Cr at quality 40)
+    shifts the whole block's tint by up to half a step, consistently across the blocks of
+    a smooth shadow, so that averaging does not remove it. The floor is
+    ``chroma_soft_delta`` plus ``jpeg_chroma_delta`` times the share of identical pixels.
+    """
+    identical = float((small == small_background).all(axis=-1).mean())
+    return params.chroma_soft_delta + params.jpeg_chroma_delta * identical
 
 
 def _grow_by_garment_colour(

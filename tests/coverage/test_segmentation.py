@@ -11,11 +11,12 @@ no-reference close-colour test uses a 13 ΔE hue shift instead.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
 from service.coverage import CoverageInputError, SegmentationParams, segment_garment
-from tests.coverage.scenes import dress, garment_mask, mask_iou, table
+from tests.coverage.scenes import HEIGHT, WIDTH, dress, garment_mask, mask_iou, table
 
 MASK = garment_mask()
 
@@ -45,6 +46,42 @@ def test_same_hue_darker_garment_needs_the_reference() -> None:
     background = table()
     image = dress(background, MASK, colour=(185, 170, 150), texture=0.03)
     assert mask_iou(segment_garment(image, background), MASK) >= 0.90
+
+
+def _jpeg_frame(linear: np.ndarray, noise_seed: int, quality: int) -> np.ndarray:
+    """One camera frame of the scene ``linear``: its own sensor noise, then JPEG (4:2:0)."""
+    rng = np.random.default_rng(noise_seed)
+    frame = np.clip(linear + rng.normal(0, 1.0, linear.shape), 0, 255).astype(np.uint8)
+    ok, buf = cv2.imencode(".jpg", frame[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
+    assert ok
+    return cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1].copy()
+
+
+def test_dark_red_garment_on_wood_with_a_soft_shadow_under_coarse_jpeg() -> None:
+    # A maroon shirt on a smooth wood table, a soft cast shadow (30 %) and contact darkening,
+    # both frames JPEG quality 46: the unchanged table decodes to the same pixels in both,
+    # while the shadowed blocks carry a chroma error of their own that once read as the
+    # garment's tint (IoU 0.92 with that floor at chroma_soft_delta alone).
+    rng = np.random.default_rng(0)
+    grain = cv2.GaussianBlur(
+        rng.normal(0, 1, (HEIGHT, WIDTH)).astype(np.float32), (0, 0), sigmaX=30, sigmaY=1.5
+    )
+    ys, xs = np.mgrid[0:HEIGHT, 0:WIDTH]
+    light = 1 - 0.15 * (((xs - 150) / WIDTH) ** 2 + ((ys - 110) / HEIGHT) ** 2)
+    wood = np.array([222, 205, 176], np.float32) * (1 + 0.01 * grain / grain.std())[..., None]
+    empty = wood * light[..., None]
+    cast = cv2.GaussianBlur(np.roll(MASK, (8, 6), axis=(0, 1)).astype(np.float32), (0, 0), 10)
+    contact = cv2.GaussianBlur(MASK.astype(np.float32), (0, 0), 2)
+    knit = cv2.GaussianBlur(rng.normal(0, 1, (HEIGHT, WIDTH)).astype(np.float32), (0, 0), 1)
+    fabric = np.array([120, 28, 26], np.float32) * (1 + 0.06 * knit / knit.std())[..., None]
+    scene = np.where(
+        MASK[..., None],
+        fabric * light[..., None],
+        empty * (1 - 0.3 * cast - 0.25 * contact)[..., None],
+    )
+    image = _jpeg_frame(cv2.GaussianBlur(scene, (0, 0), 0.8), 1, 46)
+    background = _jpeg_frame(empty, 2, 46)
+    assert mask_iou(segment_garment(image, background), MASK) >= 0.95
 
 
 def test_mask_has_the_image_size_when_working_resolution_is_lower() -> None:
