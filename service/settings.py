@@ -11,7 +11,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from service.resources import models_dir as shipped_models_dir
@@ -85,8 +85,17 @@ class Settings(BaseSettings):
         0.95,
         gt=0,
         lt=1,
-        description="Garment probability a grasp point needs (the SLE's garment head): "
-        "/v1/grasp chooses among candidates on or next to such cloth and places the points on it",
+        description="Garment probability a grasp candidate needs (the SLE's garment head): "
+        "/v1/grasp chooses among the candidates on or next to such cloth",
+    )
+    grasp_place_threshold: float = Field(
+        0.99,
+        gt=0,
+        lt=1,
+        description="Garment probability the gripper's footprint needs: /v1/grasp places the "
+        "chosen points where the head is this sure of cloth all around them (at least "
+        "grasp_garment_threshold; clutter against a garment, taken for cloth, mostly "
+        "stays below it)",
     )
 
     # --- coverage --------------------------------------------------------------------
@@ -121,6 +130,16 @@ class Settings(BaseSettings):
         if isinstance(value, str):
             return [part.strip() for part in value.split(",") if part.strip()]
         return value
+
+    @model_validator(mode="after")
+    def _place_on_surer_cloth(self) -> Settings:
+        if self.grasp_place_threshold < self.grasp_garment_threshold:
+            raise ValueError(
+                f"grasp_place_threshold ({self.grasp_place_threshold}) must be at least "
+                f"grasp_garment_threshold ({self.grasp_garment_threshold}): the points are "
+                "placed on cloth at least as sure as the candidates were chosen on"
+            )
+        return self
 
     @cached_property
     def resolved_database_url(self) -> str:

@@ -152,3 +152,80 @@ def test_a_grasp_garment_threshold_outside_0_1_is_refused(value, tmp_path):
 
     with pytest.raises(ValidationError, match="grasp_garment_threshold"):
         Settings(data_dir=tmp_path, grasp_garment_threshold=value)
+
+
+def _prob_map(prob: np.ndarray, threshold: float) -> GarmentMap:
+    """A map of ``prob`` at ``threshold``, 8 image px a cell, as ``DenseOutput`` gives it."""
+    h, w = prob.shape
+    return GarmentMap(garment_regions(prob, threshold), 0.5, 0.0, 0.0, 4, w * 8, h * 8, prob)
+
+
+def _shirt_with_a_strip_against_it() -> np.ndarray:
+    """A shirt the head is sure of, and a dark object lying against its top edge that it
+    takes for cloth with less certainty (0.96 to 0.98, a few cells surer: the real photos'
+    power strip)."""
+    prob = np.full((40, 40), 0.01)
+    prob[12:36, 6:34] = 0.999  # the shirt
+    prob[2:12, 20:34] = 0.97  # the strip, touching the shirt's top edge
+    prob[4:6, 24:26] = 0.995  # a few surer cells on it
+    return prob
+
+
+def test_clutter_against_the_shirt_is_offered_but_the_points_are_placed_on_the_shirt():
+    from service.api.routes.grasp import placement_maps
+
+    offered = _prob_map(_shirt_with_a_strip_against_it(), 0.95)
+    on_strip = offered.point_of(5, 27)
+    assert offered.contains(*on_strip)  # one region with the shirt at the candidates' threshold
+    assert offered.place(*on_strip)[2] == 0.0  # which would leave the point on the strip
+    sure, fallback = placement_maps(offered, 0.99)
+    assert fallback is offered
+    x, y, moved = sure.place(*on_strip)
+    row, col = sure.cell_of(x, y)
+    assert 12 <= row < 36 and 6 <= col < 34  # on the shirt
+    assert distance_transform_edt(sure.mask)[row, col] >= PLACE_INSET_CELLS
+    assert moved > 0
+    assert not sure.contains(*sure.point_of(4, 24))  # the surer cells on the strip: dropped
+
+
+def test_a_map_with_no_sure_cloth_is_placed_on_as_it_was():
+    from service.api.routes.grasp import placement_maps
+
+    prob = np.full((32, 32), 0.01)
+    prob[8:24, 8:24] = 0.97  # a garment the head barely sees
+    offered = _prob_map(prob, 0.95)
+    assert placement_maps(offered, 0.99) == (offered,)
+
+
+def test_placing_falls_back_to_the_offered_map_when_the_sure_one_brings_the_pair_too_close():
+    from service.api.routes.grasp import place_on_garment, placement_maps
+    from service.api.schemas import Point
+    from service.dmim import select
+
+    prob = np.full((32, 32), 0.01)
+    prob[2:30, 2:30] = 0.97  # the garment
+    prob[14:18, 14:18] = 0.999  # the only sure cloth, too small to hold both points apart
+    offered = _prob_map(prob, 0.95)
+    maps = placement_maps(offered, 0.99)
+    assert len(maps) == 2
+    left, right = offered.point_of(16, 1), offered.point_of(16, 30)
+    fields = {"left": Point(x=left[0], y=left[1]), "right": Point(x=right[0], y=right[1])}
+    moved = place_on_garment(fields, *maps)
+    assert moved["left"] > 0 and moved["right"] > 0
+    a, b = fields["left"], fields["right"]
+    assert np.hypot(a.x - b.x, a.y - b.y) >= select.MIN_PAIR_SEPARATION_PX
+    for point in (a, b):  # placed on the offered map, with cloth around them
+        assert offered.contains(point.x, point.y)
+        assert not maps[0].contains(point.x, point.y)
+    assert a.x < b.x
+
+
+def test_a_place_threshold_under_the_candidates_threshold_is_refused(tmp_path):
+    from pydantic import ValidationError
+
+    from service.settings import Settings
+
+    with pytest.raises(ValidationError, match="grasp_place_threshold"):
+        Settings(data_dir=tmp_path, grasp_garment_threshold=0.95, grasp_place_threshold=0.9)
+    settings = Settings(data_dir=tmp_path)
+    assert settings.grasp_place_threshold >= settings.grasp_garment_threshold

@@ -12,6 +12,7 @@ from fastapi.testclient import TestClient
 from PIL import Image
 
 from service.api.app import create_app
+from service.api.routes.grasp import placement_maps
 from service.resources import models_dir
 from service.settings import Settings
 from service.sfem.dense import DenseModelCard
@@ -81,10 +82,15 @@ def test_one_image_through_the_whole_pipeline(shipped_env, tmp_path, image_path)
         for point in (pair["left"], pair["right"]):
             assert 0 <= point["x"] < w and 0 <= point["y"] < h
         assert pair["left"] != pair["right"]
-        # Both points were placed on the cloth: the garment map would not move them again.
+        # Both points were placed on the cloth: one of the placement maps would not move
+        # either again (the sure one, unless it brought the pair too close together).
         assert set(pair["moved_px"]) == {"left", "right"}
         settings = Settings(data_dir=tmp_path)
         garment = SeamPipeline.from_settings(settings).detect(image).garment
-        garment = garment.at(settings.grasp_garment_threshold)
-        for point in (pair["left"], pair["right"]):
-            assert garment.place(point["x"], point["y"])[2] == 0.0
+        maps = placement_maps(
+            garment.at(settings.grasp_garment_threshold), settings.grasp_place_threshold
+        )
+        assert any(
+            all(m.place(p["x"], p["y"])[2] == 0.0 for p in (pair["left"], pair["right"]))
+            for m in maps
+        )

@@ -121,7 +121,7 @@ async def grasp(request: Request) -> GraspResponse:
         candidates = body.candidates.model_dump()
         policy, seed = body.policy, body.seed
         timing: dict[str, float] = {}
-        garment = None  # no image: the points are the candidates' own
+        maps: tuple | None = None  # no image: the points are the candidates' own
         if policy in MASK_POLICIES:
             raise Problem(
                 422,
@@ -151,7 +151,7 @@ async def grasp(request: Request) -> GraspResponse:
             request.app.state.metrics.grasps.labels(policy).inc()
             timing["total"] = (time.perf_counter() - start) * 1000.0
             return GraspResponse(**fields, candidates={}, timing_ms=timing)
-        candidates, timing, garment = detected
+        candidates, timing, maps = detected
     else:
         raise Problem(
             415,
@@ -163,8 +163,8 @@ async def grasp(request: Request) -> GraspResponse:
 
     def decide_and_place(session) -> tuple[dict, dict]:
         fields, decision_timing = decide(session, policy, candidates, seed, attribution)
-        if garment is not None:  # array work, in the same worker thread
-            fields["moved_px"] = place_on_garment(fields, garment)
+        if maps is not None:  # array work, in the same worker thread
+            fields["moved_px"] = place_on_garment(fields, *maps)
         return fields, decision_timing
 
     fields, decision_timing = await in_session(request, decide_and_place)
@@ -177,9 +177,10 @@ def analyse_upload(
     request: Request, data: bytes, form: FormData
 ) -> tuple[str, int | None, str | None, np.ndarray, Any]:
     """The CPU part of an image request, in a worker thread: the image decoded, the form's
-    fields checked (policy, seed, cell), and for a detector policy the candidates, the timing
-    and the garment map (thresholded at ``grasp_garment_threshold``, the candidates kept on
-    the cloth); None in their place for a mask policy."""
+    fields checked (policy, seed, cell), and for a detector policy the candidates (those on
+    the garment map at ``grasp_garment_threshold``), the timing and the maps the points are
+    placed on (``placement_maps``; None without a garment head); None in their place for a
+    mask policy."""
     settings = request.app.state.settings
     image = decode_upload(data, settings.max_image_pixels)
     values = text_fields(form, ("policy", "cell", "garment_id", "seed"))
@@ -196,10 +197,26 @@ def analyse_upload(
     if policy in MASK_POLICIES:
         return policy, seed, cell, image, None
     candidates, timing, garment = detect_for_policy(request, image, policy)
+    maps: tuple | None = None
     if garment is not None:
-        garment = garment.at(settings.grasp_garment_threshold)
-        candidates = on_cloth(candidates, garment)
-    return policy, seed, cell, image, (candidates, timing, garment)
+        offered = garment.at(settings.grasp_garment_threshold)
+        candidates = on_cloth(candidates, offered)
+        maps = placement_maps(offered, settings.grasp_place_threshold)
+    return policy, seed, cell, image, (candidates, timing, maps)
+
+
+def placement_maps(garment, threshold: float) -> tuple:
+    """The garment maps the chosen points are placed on, in the order they are tried
+    (``place_on_garment``): its regions at ``threshold`` (``grasp_place_threshold``), where
+    the head is sure of cloth, then ``garment`` itself, the map the candidates were offered
+    on. On the real photos the dark clutter lying against a shirt (a power strip, its
+    cables, a monitor foot) reaches the candidates' threshold and joins the shirt's region
+    there, but its probability stays below the shirt's own: at the surer threshold it
+    parts from the shirt and, a region much smaller than the garment, is dropped
+    (``garment_regions``). A map with no cell that sure (a garment the head barely sees)
+    leaves ``garment`` alone."""
+    sure = garment.at(threshold)
+    return (sure, garment) if sure.mask.any() else (garment,)
 
 
 def on_cloth(candidates: dict, garment) -> dict:
@@ -215,23 +232,25 @@ def on_cloth(candidates: dict, garment) -> dict:
     }
 
 
-def place_on_garment(fields: dict, garment) -> dict[str, float]:
-    """Move the chosen points onto the cloth (``GarmentMap.place``), left still the one with
-    the smaller x; returns how far each point moved, in image pixels. A placement that
-    would bring the two points closer than DMIM's minimum pair separation is not made: the
-    points stay as detected (moved 0)."""
+def place_on_garment(fields: dict, *maps) -> dict[str, float]:
+    """Move the chosen points onto the cloth (``GarmentMap.place``) of the first of ``maps``
+    on which the two placed points stay at least DMIM's minimum pair separation apart, left
+    still the one with the smaller x; returns how far each point moved, in image pixels.
+    With no such map the points stay as detected (moved 0)."""
     from service.dmim import select
 
-    placed = []
-    for side in ("left", "right"):
-        x, y, moved = garment.place(fields[side].x, fields[side].y)
-        placed.append((Point(x=x, y=y), moved))
-    (a, _), (b, _) = placed
-    if np.hypot(a.x - b.x, a.y - b.y) < select.MIN_PAIR_SEPARATION_PX:
-        return {"left": 0.0, "right": 0.0}
-    placed.sort(key=lambda p: p[0].x)
-    (fields["left"], left_moved), (fields["right"], right_moved) = placed
-    return {"left": round(left_moved, 2), "right": round(right_moved, 2)}
+    for garment in maps:
+        placed = []
+        for side in ("left", "right"):
+            x, y, moved = garment.place(fields[side].x, fields[side].y)
+            placed.append((Point(x=x, y=y), moved))
+        (a, _), (b, _) = placed
+        if np.hypot(a.x - b.x, a.y - b.y) < select.MIN_PAIR_SEPARATION_PX:
+            continue
+        placed.sort(key=lambda p: p[0].x)
+        (fields["left"], left_moved), (fields["right"], right_moved) = placed
+        return {"left": round(left_moved, 2), "right": round(right_moved, 2)}
+    return {"left": 0.0, "right": 0.0}
 
 
 def _int_or_none(value: str | None) -> int | None:
