@@ -35,24 +35,30 @@ from service.coverage.metrics import iou
 from service.coverage.segmentation import segment_garment
 
 
-def variety(cell: SimCell, seeds: int, max_repeats: int) -> list[np.ndarray]:
-    world = cell.world
+def crumpled_states(
+    cell: SimCell, seeds: list[int], max_repeats: int
+) -> tuple[dict[int, np.ndarray], dict[int, float]]:
+    """The state of Randomize with each of ``seeds``, each from the flat garment, and its ncov."""
     params = RandomizeParams(max_repeats=max_repeats)
-    states, ncovs = [], []
+    states, ncovs = {}, {}
+    for seed in seeds:
+        cell.world.reset_flat()
+        ncovs[seed] = cell.crumple(params, np.random.default_rng(seed)).ncov
+        states[seed] = cell.world.positions
+    return states, ncovs
+
+
+def variety(cell: SimCell, seeds: int, max_repeats: int) -> list[np.ndarray]:
     start = time.perf_counter()
-    for seed in range(seeds):
-        world.reset_flat()
-        result = cell.crumple(params, np.random.default_rng(seed))
-        states.append(world.positions)
-        ncovs.append(result.ncov)
+    by_seed, by_seed_ncov = crumpled_states(cell, list(range(seeds)), max_repeats)
     seconds = (time.perf_counter() - start) / seeds
+    states, ncovs = list(by_seed.values()), list(by_seed_ncov.values())
     flat = np.stack([s.ravel() for s in states])
     distinct = len({s.tobytes() for s in flat})
     d = np.sqrt(((flat[:, None] - flat[None]) ** 2).reshape(seeds, seeds, -1, 3).sum(-1).mean(-1))
     d[np.diag_indices(seeds)] = np.inf
-    world.reset_flat()
-    cell.crumple(params, np.random.default_rng(0))
-    same = np.array_equal(world.positions, states[0])
+    again, _ = crumpled_states(cell, [0], max_repeats)
+    same = np.array_equal(again[0], states[0])
     print(
         f"{seeds} Randomize seeds ({max_repeats} drops at most, {seconds:.1f} s each): "
         f"{distinct} distinct states, smallest RMS vertex distance between two "
@@ -60,17 +66,6 @@ def variety(cell: SimCell, seeds: int, max_repeats: int) -> list[np.ndarray]:
         f"(min {np.min(ncovs):.3f}, max {np.max(ncovs):.3f}); seed 0 again gives the same "
         f"state: {same}"
     )
-    return states
-
-
-def crumpled_states(cell: SimCell, seeds: list[int], max_repeats: int) -> dict[int, np.ndarray]:
-    """The state of Randomize with each of ``seeds``, each from the flat garment."""
-    params = RandomizeParams(max_repeats=max_repeats)
-    states = {}
-    for seed in seeds:
-        cell.world.reset_flat()
-        cell.crumple(params, np.random.default_rng(seed))
-        states[seed] = cell.world.positions
     return states
 
 
@@ -125,7 +120,7 @@ def main(argv: list[str] | None = None) -> None:
     chosen = list(range(args.looks)) if args.only is None else args.only
     if args.looks_only:
         needed = sorted({k // 2 for k in chosen if k % 2 == 0 and k // 2 < args.seeds})
-        states = crumpled_states(SimCell(**options), needed, args.max_repeats)
+        states, _ = crumpled_states(SimCell(**options), needed, args.max_repeats)
     else:
         listed = variety(SimCell(**options), args.seeds, args.max_repeats) if args.seeds else []
         states = dict(enumerate(listed))
