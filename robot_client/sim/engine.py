@@ -145,22 +145,17 @@ _AXES = np.arange(3)
 
 
 def _difference_matrix(i: np.ndarray, j: np.ndarray, n: int) -> sp.csr_matrix:
-    """Sparse (len(i), n) matrix D with (D @ p)[k] = p[j[k]] - p[i[k]].
-
-    Built in CSR form directly (row k holds -1 at column i[k] and +1 at j[k]); the
-    collision pairs' matrices are rebuilt often, and the COO route sorts what needs none.
-    """
-    m = len(i)
-    indices = np.empty(2 * m, dtype=np.int64)
-    indices[0::2], indices[1::2] = i, j
-    data = np.empty(2 * m)
-    data[0::2], data[1::2] = -1.0, 1.0
-    return sp.csr_matrix((data, indices, np.arange(0, 2 * m + 1, 2)), shape=(m, n))
+    """Sparse (len(i), n) matrix D with (D @ p)[k] = p[j[k]] - p[i[k]]: the transpose of
+    ``_scatter_matrix`` with -1 and +1 (row k holds -1 at column i[k] and +1 at j[k])."""
+    return _scatter_matrix(i, j, n, -1.0, 1.0).T
 
 
 def _scatter_matrix(i: np.ndarray, j: np.ndarray, n: int, at_i, at_j) -> sp.csc_matrix:
     """Sparse (n, len(i)) matrix S whose column k holds ``at_i[k]`` at row i[k] and
-    ``at_j[k]`` at row j[k]: (S @ c)[v] sums what the pairs hand vertex v."""
+    ``at_j[k]`` at row j[k]: (S @ c)[v] sums what the pairs hand vertex v.
+
+    Built in CSC form directly: the collision pairs' matrices are rebuilt often, and the
+    COO route sorts what needs no sorting."""
     m = len(i)
     indices = np.empty(2 * m, dtype=np.int64)
     indices[0::2], indices[1::2] = i, j
@@ -395,10 +390,10 @@ class PbdEngine:
         garment's mean counts. Two vertices that each moved less than half the margin
         relative to it came closer by less than the margin.
         """
-        moved = p - self._x_at_rebuild
-        if not np.isfinite(moved).all():
+        if np.isinf(self._x_at_rebuild[0, 0]):  # no search since the state was set
             return True
-        moved = moved - moved.mean(axis=0)
+        moved = p - self._x_at_rebuild
+        moved -= moved.mean(axis=0)
         limit = 0.5 * self.params.collision_margin * self.collision_distance
         return bool(np.einsum("ij,ij->i", moved, moved).max() > limit * limit)
 
