@@ -43,9 +43,18 @@ def main(argv: list[str] | None = None) -> None:
         default=["before", "current"],
         help="which cells to run (the start state always comes from today's)",
     )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="GROUP.NAME=VALUE",
+        help="override a parameter of the cells run, as in bench/grasp_choice.py "
+        "(e.g. engine.collision_margin=1.0)",
+    )
     args = parser.parse_args(argv)
+    settings = grasp_choice.parse_settings(args.set)
     worlds = {
-        physics: grasp_choice.make_world(args.garment, args.edge_length, physics)
+        physics: grasp_choice.make_world(args.garment, args.edge_length, physics, settings)
         for physics in args.physics
     }
     starts = worlds.get("current") or grasp_choice.make_world(args.garment, args.edge_length)

@@ -1,7 +1,7 @@
 """Cloth physics of the simulated cell: the ``ClothEngine`` interface and our PBD engine.
 
-``PbdEngine`` is position-based dynamics (Müller et al. 2007) vectorised with numpy and
-scipy, following the recipe recorded in ARCHITECTURE.md ("The simulated cell"): substeps
+``PbdEngine`` is position-based dynamics (Müller et al. 2007), its substep compiled by
+numba (``pbd_kernels``), its set-up and pair search in numpy and scipy, following the recipe recorded in ARCHITECTURE.md ("The simulated cell"): substeps
 of 1/400 s, a few Jacobi iterations with averaging and over-relaxation over distance
 constraints (stretch on every edge, soft bending between the opposite vertices of two
 adjacent triangles of one panel, so that the garment folds freely along its sewn edges),
@@ -24,6 +24,7 @@ from pydantic import BaseModel, Field
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
+from robot_client.sim import pbd_kernels
 from robot_client.sim.garments import LAYER_GAP_PER_EDGE
 from robot_client.sim.mesh import GarmentMesh
 
@@ -99,10 +100,12 @@ class PbdParams(BaseModel):
     )
     strain_passes: int = Field(2, ge=0, description="Strain-limit projections per substep")
     collision_margin: float = Field(
-        0.3,
+        0.6,
         gt=0,
         description="KD-tree search margin in collision distances; the pairs are searched "
-        "again once a vertex has moved half of it",
+        "again once a vertex has moved half of it relative to the garment's mean motion. "
+        "It changes only the cost, not the physics: a Grasp&Fling took 1.25 CPU s at 0.3, "
+        "1.02 at 0.6 and 1.04 at 1.0 (bench/fling_cost.py, seeds 0-5)",
     )
     normals_every: int = Field(4, ge=1, description="Substeps between vertex-normal updates")
     self_friction: float = Field(0.3, ge=0, description="Cloth-on-cloth Coulomb friction")
@@ -139,29 +142,6 @@ def _bending_pairs(mesh: GarmentMesh) -> np.ndarray:
     keep = mesh.face_panel[f[first]] == mesh.face_panel[f[first + 1]]
     pairs = np.stack([o[first[keep]], o[first[keep] + 1]], axis=1)
     return np.sort(pairs, axis=1)
-
-
-_AXES = np.arange(3)
-
-
-def _difference_matrix(i: np.ndarray, j: np.ndarray, n: int) -> sp.csr_matrix:
-    """Sparse (len(i), n) matrix D with (D @ p)[k] = p[j[k]] - p[i[k]]: the transpose of
-    ``_scatter_matrix`` with -1 and +1 (row k holds -1 at column i[k] and +1 at j[k])."""
-    return _scatter_matrix(i, j, n, -1.0, 1.0).T
-
-
-def _scatter_matrix(i: np.ndarray, j: np.ndarray, n: int, at_i, at_j) -> sp.csc_matrix:
-    """Sparse (n, len(i)) matrix S whose column k holds ``at_i[k]`` at row i[k] and
-    ``at_j[k]`` at row j[k]: (S @ c)[v] sums what the pairs hand vertex v.
-
-    Built in CSC form directly: the collision pairs' matrices are rebuilt often, and the
-    COO route sorts what needs no sorting."""
-    m = len(i)
-    indices = np.empty(2 * m, dtype=np.int64)
-    indices[0::2], indices[1::2] = i, j
-    data = np.empty(2 * m)
-    data[0::2], data[1::2] = at_i, at_j
-    return sp.csc_matrix((data, indices, np.arange(0, 2 * m + 1, 2)), shape=(n, m))
 
 
 class PbdEngine:
@@ -209,19 +189,18 @@ class PbdEngine:
         upper = near.row < near.col
         self._excluded = np.unique(near.row[upper].astype(np.int64) * n + near.col[upper])
         self._n_pairs = 0
+        self._pairs = np.zeros((2, 0), dtype=np.int64)
+        self._pair_shares = np.zeros((2, 0))
         self._x_at_rebuild = np.full_like(self._x, np.inf)
         self._substep = 0
-        # d = D @ p: the constraint vectors p[j] - p[i] as one sparse product.
-        self._difference = _difference_matrix(self._ci, self._cj, n)
-        # Vertex normals: the sum of the (area-weighted) normals of the adjacent faces.
-        self._face_to_vertex = sp.csr_matrix(
-            (
-                np.ones(mesh.faces.size),
-                (mesh.faces.ravel(), np.repeat(np.arange(len(mesh.faces)), 3)),
-            ),
-            shape=(n, len(mesh.faces)),
-        )
+        self._faces64 = np.ascontiguousarray(mesh.faces, dtype=np.int64)
         self._normals = np.zeros((n, 3))
+        self._ci = np.ascontiguousarray(self._ci, dtype=np.int64)
+        self._cj = np.ascontiguousarray(self._cj, dtype=np.int64)
+        # Work arrays of the substep.
+        self._p = np.zeros((n, 3))
+        self._dp = np.zeros((n, 3))
+        self._count = np.zeros(n)
 
         self._kinematic: dict[int, np.ndarray] = {}  # vertex -> target position
         self._tether: dict[int, np.ndarray] = {}  # vertex -> rest geodesic distance (N,)
@@ -325,43 +304,29 @@ class PbdEngine:
         with np.errstate(divide="ignore", invalid="ignore"):
             share_i = np.where(total > 0, wi / total, 0.0) * self._stiffness
             share_j = np.where(total > 0, wj / total, 0.0) * self._stiffness
-        # Δp = M @ c with c = (|d| - rest) d/|d| per constraint: every vertex gets the
-        # over-relaxed mean of its corrections (Jacobi with averaging, Macklin et al. 2014).
-        rows = np.concatenate([self._ci, self._cj])
-        cols = np.concatenate([np.arange(len(self._ci))] * 2)
-        vals = np.concatenate([share_i, -share_j]) * self._relax[rows]
-        self._solve_matrix = sp.csr_matrix((vals, (rows, cols)), shape=(self._n, len(self._ci)))
-        # The corrections that constraints to a grasped vertex hand its free neighbours are
-        # the gripper's pull on the garment: G @ c sums them, mass-weighted, per grasp.
-        is_kin = ~self._free
-        ki, kj = is_kin[self._ci], is_kin[self._cj]
-        force_rows = np.nonzero(ki ^ kj)[0]
-        grip = np.where(ki, self._ci, self._cj)[force_rows]
-        free_end = np.where(ki, self._cj, self._ci)[force_rows]
-        at_i = free_end == self._ci[force_rows]
-        coefficient = np.where(at_i, share_i[force_rows], -share_j[force_rows])
-        vals = coefficient * self._relax[free_end] * self.mass[free_end]
-        self._x_at_rebuild = np.full((self._n, 3), np.inf)  # the pair operators hold shares too
+        # Every vertex gets the over-relaxed mean of its corrections (Jacobi with
+        # averaging, Macklin et al. 2014): a constraint hands its ends these shares of it.
+        self._coef_i = share_i * self._relax[self._ci]
+        self._coef_j = share_j * self._relax[self._cj]
         self._kin_sorted = np.sort(kin)
-        slot = np.searchsorted(self._kin_sorted, grip)
-        self._force_matrix = sp.csr_matrix(
-            (vals, (slot, force_rows)), shape=(len(kin), len(self._ci))
-        )
-        # Both in one product: the first n rows move the vertices, the rest pull the grippers.
-        self._solve_and_force = sp.vstack([self._solve_matrix, self._force_matrix], format="csr")
+        # A grasped vertex's slot in the grippers' pull (-1: free).
+        self._slot_of = np.full(self._n, -1, dtype=np.int64)
+        self._slot_of[self._kin_sorted] = np.arange(len(kin))
+        self._tether_matrix = np.array(
+            [self._tether[int(k)] for k in self._kin_sorted], dtype=float
+        ).reshape(len(kin), self._n)
+        self._x_at_rebuild = np.full((self._n, 3), np.inf)  # the pairs' shares hold weights too
 
     # --- dynamics ------------------------------------------------------------------
     def _refresh_normals(self, p: np.ndarray) -> None:
-        f = self._faces
-        face_n = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
-        vn = self._face_to_vertex @ face_n
-        self._normals = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
+        """Unit vertex normals: the sum of the area-weighted normals of the adjacent faces."""
+        pbd_kernels.vertex_normals(p, self._faces64, self._normals)
 
     def _rebuild_pairs(self, p: np.ndarray) -> None:
         """Candidate self-collision pairs within the distance plus the search margin.
 
-        Between searches, the operators of the pairs are kept as sparse matrices, so each
-        substep's collision pass is a few sparse products.
+        Between searches the pairs and their shares by inverse mass are kept, so each
+        substep's collision pass is one loop over them.
         """
         margin = self.params.collision_margin * self.collision_distance
         pairs = cKDTree(p).query_pairs(self.collision_distance + margin, output_type="ndarray")
@@ -376,9 +341,8 @@ class PbdEngine:
         with np.errstate(divide="ignore", invalid="ignore"):
             share_i = np.where(total > 0, wi / total, 0.0)
             share_j = np.where(total > 0, wj / total, 0.0)
-        self._pair_difference = _difference_matrix(i, j, self._n)
-        self._pair_scatter = _scatter_matrix(i, j, self._n, -share_i, share_j)
-        self._pair_incidence = _scatter_matrix(i, j, self._n, 1.0, 1.0)
+        self._pairs = np.ascontiguousarray(pairs.T)
+        self._pair_shares = np.ascontiguousarray(np.stack([share_i, share_j]))
         self._n_pairs = len(pairs)
         self._x_at_rebuild = p.copy()
 
@@ -392,148 +356,75 @@ class PbdEngine:
         """
         if np.isinf(self._x_at_rebuild[0, 0]):  # no search since the state was set
             return True
-        moved = p - self._x_at_rebuild
-        moved -= moved.mean(axis=0)
         limit = 0.5 * self.params.collision_margin * self.collision_distance
-        return bool(np.einsum("ij,ij->i", moved, moved).max() > limit * limit)
-
-    def _solve_distances(self, p: np.ndarray, pull: np.ndarray) -> np.ndarray:
-        """One Jacobi sweep over the stretch and bending constraints; adds the grippers' pull."""
-        d = self._difference @ p
-        length = np.sqrt(np.einsum("ij,ij->i", d, d))
-        c = d * ((length - self._rest) / np.maximum(length, 1e-12))[:, None]
-        if not len(self._kin):
-            return p + self._solve_matrix @ c
-        out = self._solve_and_force @ c
-        pull += out[self._n :]
-        return p + out[: self._n]
-
-    def _solve_tethers(self, p: np.ndarray, pull: np.ndarray) -> np.ndarray:
-        """Project every free vertex back inside the fabric distance of each grasp."""
-        for slot, vertex in enumerate(self._kin_sorted):
-            anchor = self._kinematic[int(vertex)]
-            d = p - anchor
-            dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-            reach = self._tether[int(vertex)]
-            over = (dist > reach) & self._free
-            if over.any():
-                delta = d[over] * ((reach[over] - dist[over]) / dist[over])[:, None]
-                p[over] += delta
-                pull[slot] += (self.mass[over, None] * delta).sum(axis=0)
-        return p
-
-    def _collide_self(self, p: np.ndarray) -> np.ndarray:
-        """Push apart non-neighbouring vertices closer than the collision distance."""
-        if not self._n_pairs:
-            return p
-        # One product gives each pair's difference (d) and its motion in this substep (rel).
-        both = self._pair_difference @ np.hstack([p, p - self._x])
-        d, rel = both[:, :3], both[:, 3:]
-        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-        depth = np.maximum(self.collision_distance - dist, 0.0)
-        if not depth.any():
-            return p
-        # Coincident vertices have no direction between them: part them vertically.
-        n = np.where(dist[:, None] > 1e-9, d / np.maximum(dist, 1e-12)[:, None], [0.0, 0.0, 1.0])
-        # Friction between layers: the relative sliding of the pair in this substep is
-        # cut by at most mu times the normal correction (Coulomb, at position level).
-        rel_t = rel - np.einsum("ij,ij->i", rel, n)[:, None] * n
-        slide = np.sqrt(np.einsum("ij,ij->i", rel_t, rel_t))
-        cut = np.minimum(1.0, self.params.self_friction * depth / np.maximum(slide, 1e-12))
-        move = depth[:, None] * n - cut[:, None] * rel_t
-        count = self._pair_incidence @ (depth > 0).astype(float)
-        return p + (self._pair_scatter @ move) / np.maximum(count, 1.0)[:, None]
-
-    def _limit_strain(self, p: np.ndarray) -> np.ndarray:
-        """Cut every edge stretched beyond ``max_strain`` back to it (Provot 1995).
-
-        A few Jacobi iterations leave some edges long where collisions or friction hold the
-        fabric; this last projection keeps the fabric from looking stretched at rest.
-        """
-        e = slice(0, self.n_stretch)
-        d = p[self._cj[e]] - p[self._ci[e]]
-        length = np.sqrt(np.einsum("ij,ij->i", d, d))
-        limit = self.params.max_strain * self._rest[e]
-        over = np.nonzero(length > limit)[0]
-        if not len(over):
-            return p
-        i, j = self._ci[over], self._cj[over]
-        c = d[over] * ((length[over] - limit[over]) / length[over])[:, None]
-        wi, wj = self._w[i], self._w[j]
-        total = np.maximum(wi + wj, 1e-300)
-        idx = np.concatenate([i, j])
-        corr = np.concatenate([(wi / total)[:, None] * c, -(wj / total)[:, None] * c])
-        count = np.maximum(np.bincount(idx, minlength=self._n), 1).astype(float)
-        # One bincount over the flattened (vertex, axis) slots sums each axis in the order
-        # of three per-axis bincounts.
-        slots = (3 * idx[:, None] + _AXES).ravel()
-        delta = np.bincount(slots, corr.ravel(), minlength=3 * self._n).reshape(self._n, 3)
-        return p + delta / count[:, None]
-
-    def _collide_table(self, p: np.ndarray) -> np.ndarray:
-        floor = self.params.table_height_m
-        below = np.nonzero(p[:, 2] < floor)[0]
-        if not len(below):
-            return p
-        depth = floor - p[below, 2]
-        p[below, 2] = floor
-        # Coulomb friction at position level: the slide of this substep is cut by at most
-        # mu times the depth the table pushed back.
-        slide = p[below, :2] - self._x[below, :2]
-        length = np.sqrt(np.einsum("ij,ij->i", slide, slide))
-        cut = np.minimum(1.0, self.params.table_friction * depth / np.maximum(length, 1e-12))
-        p[below, :2] -= cut[:, None] * slide
-        return p
+        return bool(pbd_kernels.moved_beyond(p, self._x_at_rebuild, limit * limit))
 
     def step(self, n: int = 1) -> None:
         prm = self.params
-        dt = prm.dt
-        kin, free = self._kin_sorted, self._free
-        targets = np.array([self._kinematic[int(k)] for k in kin]).reshape(-1, 3)
-        decay = np.exp(-dt / prm.force_filter_s)
-        damping = max(0.0, 1.0 - prm.damping * dt)
+        kin = self._kin_sorted
+        targets = np.array([self._kinematic[int(k)] for k in kin], dtype=float).reshape(-1, 3)
+        decay = np.exp(-prm.dt / prm.force_filter_s)
+        damping = max(0.0, 1.0 - prm.damping * prm.dt)
         weight = self.mass[kin, None] * GRAVITY
+        scalars = np.array(
+            [
+                prm.dt,
+                GRAVITY[2],
+                damping,
+                prm.air_drag,
+                prm.max_speed_m_s,
+                self.collision_distance,
+                prm.self_friction,
+                prm.table_friction,
+                prm.table_height_m,
+                prm.max_strain,
+            ]
+        )
+        pull = np.zeros((len(kin), 3))
+        forces = [self._force[int(k)] for k in kin]
         for _ in range(int(n)):
             if self._needs_rebuild(self._x):
                 self._rebuild_pairs(self._x)
             if self._substep % prm.normals_every == 0:
                 self._refresh_normals(self._x)
             self._substep += 1
-            v = self._v
-            v[free] += GRAVITY * dt
-            v *= damping
-            normals = self._normals
-            vn = np.einsum("ij,ij->i", v, normals)[:, None]
-            # Quadratic drag on the normal velocity, integrated implicitly (stable at any speed).
-            v -= vn * normals * (1.0 - 1.0 / (1.0 + prm.air_drag * dt * np.abs(vn)))
-            speed = np.sqrt(np.einsum("ij,ij->i", v, v))[:, None]
-            v *= np.minimum(1.0, prm.max_speed_m_s / np.maximum(speed, 1e-12))
-
-            p = self._x + v * dt
-            p[kin] = targets
-            pull = np.zeros((len(kin), 3))
-            for _ in range(prm.iterations):
-                p = self._collide_self(p)
-                p = self._solve_distances(p, pull)
-            p = self._solve_tethers(p, pull)
-            p = self._collide_table(p)
-            # After the friction, so that fabric held by the table still gets its length back.
-            for _ in range(prm.strain_passes):
-                p = self._limit_strain(p)
-            np.maximum(p[:, 2], prm.table_height_m, out=p[:, 2])
-            p[kin] = targets
-
-            self._v = (p - self._x) / dt
-            self._x = p
+            pbd_kernels.substep(
+                self._x,
+                self._v,
+                self._normals,
+                self._free,
+                kin,
+                targets,
+                self.mass,
+                self._w,
+                self._ci,
+                self._cj,
+                self._rest,
+                self._coef_i,
+                self._coef_j,
+                self._slot_of,
+                self.n_stretch,
+                self._tether_matrix,
+                self._pairs[0],
+                self._pairs[1],
+                self._pair_shares[0],
+                self._pair_shares[1],
+                scalars,
+                prm.iterations,
+                prm.strain_passes,
+                pull,
+                self._p,
+                self._dp,
+                self._count,
+            )
             # The garment pulls each gripper back by the momentum the gripper gave it, and
             # the gripper carries the weight of the vertex it holds.
-            raw = -pull / (dt * dt) + weight
-            for slot, vertex in enumerate(kin):
-                force = self._force[int(vertex)]
+            raw = -pull / (prm.dt * prm.dt) + weight
+            for slot, force in enumerate(forces):
                 force *= decay
                 force += (1.0 - decay) * raw[slot]
             self._window_steps += 1
-            if self._window_steps * dt >= prm.settle_window_s:
+            if self._window_steps * prm.dt >= prm.settle_window_s:
                 self._judge_settled()
 
     def _judge_settled(self) -> None:

@@ -1,7 +1,7 @@
 """Coverage benchmark: latency of the garment mask and metrics, and of POST /v1/coverage.
 
-    .venv/bin/python bench/coverage.py latency [--repeats 10]
-    .venv/bin/python bench/coverage.py contact-sheet [--out docs/images/coverage-contact-sheet.png]
+    .venv/bin/python bench/coverage_mask.py latency [--repeats 10]
+    .venv/bin/python bench/coverage_mask.py contact-sheet [--out docs/images/coverage-contact-sheet.png]
 
 ``latency`` times, on 2 OpenCV threads, the segmentation with and without the table
 reference plus the metrics (cov, ncov, raw and normalised IoU) at 1280×1280 (the
