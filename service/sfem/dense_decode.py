@@ -14,7 +14,8 @@ CenterNet decodes (no NMS).
 Garment map → gate (``gate_by_garment``): a model with a garment head keeps only the
 segments that lie mostly on the garment and the crossings on or next to it. The cell holds
 one garment, so the gate is the map's largest connected region (and any other at least
-``garment.GATE_MIN_PART`` of its size: a sleeve cut off by a fold), widened by
+``garment.GATE_MIN_PART`` of its size within ``garment.GATE_JOIN_CELLS`` of it: a sleeve
+cut off by a fold), widened by
 ``GATE_DILATION_CELLS``, since crossings sit on the garment's outline.
 """
 

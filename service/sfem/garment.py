@@ -2,7 +2,9 @@
 
 The SLE's garment head (``dense.py``) gives the probability of garment on the output grid.
 ``garment_regions`` keeps its largest region and any region at least ``GATE_MIN_PART`` of
-that size (a sleeve cut off by a fold); the gate of ``dense_decode`` widens that by two
+that size that comes within ``GATE_JOIN_CELLS`` of it (a sleeve cut off by a fold lies
+against the body; the floor beyond the table's edge, which a dark shirt's head may take
+for cloth as well, lies apart); the gate of ``dense_decode`` widens that by two
 cells, because crossings sit on the outline. A gripper, though, must close on cloth, not
 on the table next to its edge: :meth:`GarmentMap.place` moves a chosen grasp point that
 lies off the garment, or within one cell of its edge, to the nearest grid cell with at
@@ -17,19 +19,26 @@ from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
-from scipy.ndimage import distance_transform_edt, label
+from scipy.ndimage import binary_dilation, distance_transform_edt, label
 
-GATE_MIN_PART = 0.2  # a region other than the largest is kept from this share of its size
+GATE_MIN_PART = 0.2  # a region other than the largest is kept from this share of its size...
+GATE_JOIN_CELLS = 3  # ...when it comes this close to it (grid cells, 12 input px)
 GATE_DILATION_CELLS = 2  # 8 px at stride 4: crossings lie on the outline, seams along it
 PLACE_INSET_CELLS = 2.0  # a placed point has cloth at least this far around it (grid cells)
+_EIGHT = np.ones((3, 3), dtype=bool)
 
 
 def garment_regions(prob: np.ndarray, threshold: float) -> np.ndarray:
-    """(h, w) bool: the map above ``threshold``, its largest region and those near its size."""
-    regions, count = label(np.asarray(prob) >= threshold, structure=np.ones((3, 3)))
+    """(h, w) bool: the map above ``threshold``, its largest region and the regions of at
+    least ``GATE_MIN_PART`` of its size that come within ``GATE_JOIN_CELLS`` of it."""
+    regions, count = label(np.asarray(prob) >= threshold, structure=_EIGHT)
     if count > 1:
-        sizes = np.bincount(regions.ravel())[1:]
-        keep = np.flatnonzero(sizes >= GATE_MIN_PART * sizes.max()) + 1
+        sizes = np.bincount(regions.ravel())
+        sizes[0] = 0
+        largest = int(np.argmax(sizes))
+        reach = binary_dilation(regions == largest, structure=_EIGHT, iterations=GATE_JOIN_CELLS)
+        near = np.unique(regions[reach])
+        keep = near[(near > 0) & (sizes[near] >= GATE_MIN_PART * sizes[largest])]
         regions = np.where(np.isin(regions, keep), regions, 0)
     return regions > 0
 
@@ -56,6 +65,15 @@ class GarmentMap:
         if self.prob is None:
             raise ValueError("this garment map keeps no probabilities to threshold again")
         return replace(self, mask=garment_regions(self.prob, threshold))
+
+    def within(self, threshold: float) -> GarmentMap:
+        """The regions at a surer ``threshold`` that lie inside this map's own regions: a
+        patch of the table that the head is sure of but that this map dropped (a region
+        much smaller than the garment) stays dropped."""
+        if self.prob is None:
+            raise ValueError("this garment map keeps no probabilities to threshold again")
+        inside = np.where(self.mask, self.prob, 0.0)
+        return replace(self, mask=garment_regions(inside, threshold))
 
     def near(self, x: float, y: float) -> bool:
         """Whether (x, y) lies on the regions widened by ``GATE_DILATION_CELLS`` (the gate)."""

@@ -75,13 +75,39 @@ def test_cells_and_points_round_trip_through_the_letterbox():
         assert garment.cell_of(*garment.point_of(row, col)) == (row, col)
 
 
-def test_regions_keep_the_largest_and_those_near_its_size():
-    prob = np.zeros((40, 40))
+def test_regions_keep_the_largest_and_the_sizeable_parts_next_to_it():
+    prob = np.zeros((60, 60))
     prob[5:25, 5:25] = 0.9  # the garment, 400 cells
-    prob[30:39, 30:39] = 0.9  # a sleeve apart from it, 81 cells: a fifth of 400 or more
+    prob[27:36, 10:19] = 0.9  # a sleeve parted from it by a fold, 81 cells, 3 cells away
     prob[2:4, 35:38] = 0.9  # a speck, 6 cells
+    prob[26:27, 22:24] = 0.9  # a speck next to the garment, 2 cells
+    prob[45:58, 40:58] = 0.9  # the floor beyond the table's edge, 234 cells, far off
     regions = garment_regions(prob, 0.5)
-    assert regions[10, 10] and regions[34, 34] and not regions[3, 36]
+    assert regions[10, 10] and regions[30, 14]
+    assert not regions[3, 36] and not regions[26, 22] and not regions[50, 50]
+    # The same sleeve one cell farther is a region of its own, no longer joined.
+    prob[27:36, 10:19] = 0.0
+    prob[28:37, 10:19] = 0.9
+    assert not garment_regions(prob, 0.5)[30, 14]
+
+
+def test_the_sure_map_stays_inside_the_offered_regions():
+    """Cloth the head is sure of, in a region that the offered map dropped (the floor far
+    from the shirt), is no place for the points either."""
+    prob = np.full((60, 60), 0.01)
+    prob[5:30, 5:30] = 0.999  # the shirt
+    prob[45:58, 40:58] = 0.97  # the floor, far off: dropped at 0.95
+    prob[50:53, 45:48] = 0.995  # some of it surer than 0.99, far larger than the shirt's 0.99 map
+    prob[5:30, 5:30] = 0.98  # a shirt the head is less sure of...
+    prob[10:12, 10:12] = 0.995  # ...but for a few cells
+    offered = _prob_map(prob, 0.95)
+    assert not offered.contains(*offered.point_of(51, 46))
+    assert offered.at(0.99).contains(*offered.point_of(51, 46))  # at() would take the floor
+    sure = offered.within(0.99)
+    assert not sure.contains(*sure.point_of(51, 46))
+    assert sure.contains(*sure.point_of(10, 10))
+    with pytest.raises(ValueError, match="no probabilities"):
+        _map(_square()).within(0.9)
 
 
 def test_a_map_taken_at_a_higher_threshold_keeps_only_the_surer_cloth():
