@@ -169,14 +169,13 @@ def _mean_fling_ncov(choice: str, seeds, edge: float) -> float:
 def test_a_shoulder_fling_beats_a_one_sleeve_fling():
     """The top layer at the shoulders against two corners of one cuff, from the same starts.
 
-    The first eight seeds, the default mesh (4 cm edges) and the cell's own Grasp&Fling:
-    shoulders 0.50, one sleeve 0.44, the shoulders ahead on seven. On coarser meshes, where
-    a sleeve is a few triangles wide, the two no longer differ reliably (docs/sim.md).
+    The first eight seeds, a coarse mesh (6 cm edges, 259 vertices) and the cell's own
+    Grasp&Fling: shoulders 0.67, one sleeve 0.49, the shoulders ahead on seven.
     """
     seeds = range(8)
-    shoulders = _mean_fling_ncov("shoulders", seeds, 0.04)
-    sleeve = _mean_fling_ncov("one_sleeve", seeds, 0.04)
-    assert shoulders > sleeve + 0.03, (shoulders, sleeve)
+    shoulders = _mean_fling_ncov("shoulders", seeds, 0.06)
+    sleeve = _mean_fling_ncov("one_sleeve", seeds, 0.06)
+    assert shoulders > sleeve + 0.05, (shoulders, sleeve)
 
 
 @pytest.mark.parametrize("kind", GARMENT_KINDS)
