@@ -3,7 +3,7 @@
     .venv/bin/python bench/box_detector_latency.py [--sizes 640,1280] [--runs 20] [--threads 2]
 
 Models have the default detector configuration (the 1.6 M-parameter C2f/SPPF + FPN +
-CenterNet of ARCHITECTURE.md) with random weights and a score threshold of 0, so that
+CenterNet of docs/perception.md) with random weights and a score threshold of 0, so that
 decoding always returns the full top-k (100) — the slowest case. Each model is exported
 at each input size. A detector's figure is one ``Detector.detect`` call on a 1280 × 1280
 camera image: letterbox, network, decoding back to image pixels (SCD2 on a seam-map).

@@ -3,7 +3,7 @@
 The seam line segment extractor (SLE) detects 16 oriented seam segment categories
 s_{i,j} (paper, Sec. IV-A and Fig. 3 (a)): four seam types j, each split into four
 orientation subclasses i. The class index used on disk and by the detector is
-``type_index * 4 + orientation_index``, both 0-based in the orders below (DATASET.md);
+``type_index * 4 + orientation_index``, both 0-based in the orders below (docs/DATASET.md);
 the paper numbers the orientations 1..4 in the same order.
 
 The decision matrix has six types, in this order: the three seam crossings (shoulder,

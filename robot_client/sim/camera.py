@@ -4,7 +4,7 @@ The real cell looks at the table with a Basler acA4096-30uc behind an 8 mm lens,
 to a square and resized to 1280 × 1280 (paper, Sec. V-B-1): about 50° of field of view
 from 1–1.5 m above the table, tilted a little towards the robot. ``Camera`` holds that
 geometry independently of the image size, so one camera renders at 640² and 1280² alike.
-Pixel coordinates follow the dataset's convention (DATASET.md, API.md): origin at the
+Pixel coordinates follow the dataset's convention (docs/DATASET.md, docs/API.md): origin at the
 top-left corner, x right, y down, the centre of pixel (column c, row r) at (c, r).
 Table-frame units are metres (x right, y away from the robot, z up), as in devices.py.
 """

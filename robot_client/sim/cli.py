@@ -1,6 +1,6 @@
 """``sis-sim``: the simulated cell's command line.
 
-``sis-sim dataset`` writes a labelled synthetic dataset in the SFEM format (DATASET.md);
+``sis-sim dataset`` writes a labelled synthetic dataset in the SFEM format (docs/DATASET.md);
 ``sis-sim show`` renders one scene (randomized, after one fling, or flat) and writes it
 beside a copy with its ground-truth labels drawn over it, for a person to look at.
 """
@@ -78,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sis-sim", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
-    d = sub.add_parser("dataset", help="write a labelled synthetic dataset (DATASET.md)")
+    d = sub.add_parser("dataset", help="write a labelled synthetic dataset (docs/DATASET.md)")
     d.add_argument("--out", type=Path, required=True, help="dataset folder (resumed if it exists)")
     d.add_argument("--n", type=int, required=True, help="number of images")
     d.add_argument("--garments", type=_kinds, default=list(GARMENT_KINDS), help="KIND[,KIND...]")

@@ -1,6 +1,6 @@
 """The synthetic dataset writer: simulated scenes written in the SFEM dataset format.
 
-It writes exactly the layout of DATASET.md (``dataset.json``, ``images/``, ``labels/``,
+It writes exactly the layout of docs/DATASET.md (``dataset.json``, ``images/``, ``labels/``,
 ``masks/``) and, per garment, its flattened reference under ``references/`` (the goal
 mask and cov_max, the denominator of ncov, paper eq. 7). Work is cut into episodes: one
 garment (kind, size, look, camera) taken through a few states (randomized, then after
@@ -387,7 +387,7 @@ def write_dataset(out: Path, config: WriterConfig, source: SceneSource) -> Datas
 
 # --- checking what was written ------------------------------------------------------------
 def check_dataset(root: Path) -> list[str]:
-    """Problems found in a dataset folder against DATASET.md (empty: none)."""
+    """Problems found in a dataset folder against docs/DATASET.md (empty: none)."""
     root = Path(root)
     problems: list[str] = []
     try:

@@ -1,8 +1,8 @@
 """Cloth physics of the simulated cell: the ``ClothEngine`` interface and our PBD engine.
 
 ``PbdEngine`` is position-based dynamics (Müller et al. 2007), its substep compiled by
-numba (``pbd_kernels``), its set-up and pair search in numpy and scipy, following the recipe recorded in ARCHITECTURE.md ("The simulated cell"): substeps
-of 1/400 s, a few Jacobi iterations with averaging and over-relaxation over distance
+numba (``pbd_kernels``), its set-up and pair search in numpy and scipy, following the
+recipe of docs/sim.md (its physics half): substeps of 1/400 s, a few Jacobi iterations with averaging and over-relaxation over distance
 constraints (stretch on every edge, soft bending between the opposite vertices of two
 adjacent triangles of one panel, so that the garment folds freely along its sewn edges),
 self-collision as a minimum distance between non-neighbouring vertices found by a KD-tree,

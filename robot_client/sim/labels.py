@@ -35,7 +35,7 @@ _NEIGHBOURS = np.array(
 
 @dataclass(frozen=True)
 class CrossingLabel:
-    """A visible seam crossing: centre and box size in pixels (DATASET.md ``crossings``)."""
+    """A visible seam crossing: centre and box size in pixels (docs/DATASET.md ``crossings``)."""
 
     type: str
     x: float

@@ -1,4 +1,4 @@
-"""The SLE class numbering of DATASET.md: type index × 4 + orientation index."""
+"""The SLE class numbering of docs/DATASET.md: type index × 4 + orientation index."""
 
 from __future__ import annotations
 

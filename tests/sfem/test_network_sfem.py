@@ -36,7 +36,7 @@ def test_non_square_input_and_bad_size():
 
 
 def test_default_size_is_the_measured_prototype():
-    """ARCHITECTURE.md: the 1.6 M-parameter prototype; width and depth change it."""
+    """docs/perception.md: the 1.57 M-parameter box detector; width and depth change it."""
     default = parameter_count(SeamDetector(DetectorConfig(num_classes=16)))
     assert 1.4e6 < default < 1.8e6
     wider = parameter_count(SeamDetector(DetectorConfig(num_classes=16, base_channels=32)))

@@ -1,4 +1,4 @@
-"""The dataset writer: DATASET.md layout, resumption, atomic label files, refusals.
+"""The dataset writer: docs/DATASET.md layout, resumption, atomic label files, refusals.
 
 Scenes come from a cheap source (a coarse garment, flat and folded over lines) so the
 writer is tested without the physics; the physics-backed source runs in test_sim_cli.
