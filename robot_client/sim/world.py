@@ -76,6 +76,13 @@ class SimWorldConfig(BaseModel):
     grasp_noise_m: float = Field(
         0.004, ge=0, description="Standard deviation of where a gripper lands around its point"
     )
+    grasp_layers: int = Field(
+        1,
+        ge=1,
+        description="Layers of fabric a closing gripper pinches: 1 takes the top layer's vertex "
+        "only; n also holds every vertex within the grasp radius down to n - 1/2 layer gaps "
+        "under the top (fingers that close at the table take what lies between them)",
+    )
     skip_settled_idle: bool = Field(
         True,
         description="While no gripper holds the garment and it has settled, the arms' moves "
@@ -98,6 +105,15 @@ class GripperState:
     position: np.ndarray
     vertex: int | None = None
     offset: np.ndarray | None = None  # grasped vertex minus gripper position, at the grasp
+    # The vertices of the layers under it, pinched along (``grasp_layers``), and theirs.
+    under: tuple[int, ...] = ()
+    under_offsets: tuple[np.ndarray, ...] = ()
+
+    def held(self) -> list[tuple[int, np.ndarray]]:
+        """Every vertex the gripper holds, with its offset from the gripper (none: empty)."""
+        if self.vertex is None or self.offset is None:
+            return []
+        return [(self.vertex, self.offset), *zip(self.under, self.under_offsets, strict=True)]
 
 
 @dataclass(frozen=True)
@@ -290,7 +306,7 @@ class SimWorld:
         x = self.engine.positions
         dist = np.linalg.norm(x[:, :2] - point, axis=1)
         near = np.nonzero(dist <= self.grasp_radius_m)[0]
-        taken = {g.vertex for g in self.grippers.values() if g.vertex is not None}
+        taken = {v for g in self.grippers.values() for v, _ in g.held()}
         near = np.array([v for v in near if v not in taken], dtype=np.int64)
         if not len(near):
             return GraspResult(
@@ -298,8 +314,10 @@ class SimWorld:
                 reason=f"no fabric within {self.grasp_radius_m:.3f} m of {point.round(3).tolist()}",
             )
         top = x[near, 2].max()
-        layer = self.engine.collision_distance / 2
-        near = near[x[near, 2] >= top - layer]
+        gap = self.engine.collision_distance
+        depth = (self.config.grasp_layers - 0.5) * gap
+        pinched = near[x[near, 2] >= top - depth] if self.config.grasp_layers > 1 else ()
+        near = near[x[near, 2] >= top - gap / 2]
         vertex = int(near[np.argmin(dist[near])])
         if at_gripper and gripper.position[2] - x[vertex, 2] > self.config.grasp_height_tolerance_m:
             return GraspResult(
@@ -308,7 +326,7 @@ class SimWorld:
             )
         if not at_gripper:
             gripper.position = x[vertex].copy()
-        return self._hold(gripper, vertex)
+        return self._hold(gripper, vertex, [int(v) for v in pinched if v != vertex])
 
     def grasp_vertex(self, side: Side, vertex: int, *, move: bool = True) -> GraspResult:
         """Bring a gripper onto one given vertex and close it, whatever lies over it.
@@ -325,16 +343,20 @@ class SimWorld:
             return GraspResult(
                 False, reason=f"the {side} gripper already holds vertex {gripper.vertex}"
             )
-        if any(g.vertex == vertex for g in self.grippers.values()):
+        if any(v == vertex for g in self.grippers.values() for v, _ in g.held()):
             return GraspResult(False, reason=f"vertex {vertex} is held by the other gripper")
         if move:
             gripper.position = self.engine.positions[vertex].copy()
         return self._hold(gripper, vertex)
 
-    def _hold(self, gripper: GripperState, vertex: int) -> GraspResult:
+    def _hold(self, gripper: GripperState, vertex: int, under: list[int] = ()) -> GraspResult:
+        x = self.engine.positions
         gripper.vertex = vertex
-        gripper.offset = self.engine.positions[vertex] - gripper.position
-        self.engine.grasp(vertex)
+        gripper.offset = x[vertex] - gripper.position
+        gripper.under = tuple(under)
+        gripper.under_offsets = tuple(x[v] - gripper.position for v in under)
+        for v in (vertex, *under):
+            self.engine.grasp(v)
         return GraspResult(True, vertex=vertex)
 
     def release(self, side: Side, rng: np.random.Generator | None = None) -> None:
@@ -346,7 +368,8 @@ class SimWorld:
         """
         gripper = self._gripper(side)
         if gripper.vertex is not None:
-            self.engine.release(gripper.vertex)
+            for v, _ in gripper.held():
+                self.engine.release(v)
             sigma = self.config.release_noise_m_s
             if sigma > 0:
                 rng = self.rng if rng is None else rng
@@ -355,6 +378,7 @@ class SimWorld:
                 self.engine.set_state(self.engine.positions, v)
         gripper.vertex = None
         gripper.offset = None
+        gripper.under, gripper.under_offsets = (), ()
 
     def holding(self, side: Side) -> bool:
         return self._gripper(side).vertex is not None
@@ -364,7 +388,9 @@ class SimWorld:
         gripper = self._gripper(side)
         if gripper.vertex is None:
             return np.zeros(3)
-        return self.engine.grasp_force(gripper.vertex)
+        if not gripper.under:
+            return self.engine.grasp_force(gripper.vertex)
+        return np.sum([self.engine.grasp_force(v) for v, _ in gripper.held()], axis=0)
 
     # --- time ----------------------------------------------------------------------
     def execute(self, traj: DualArmTrajectory, guard: Callable[[], None] | None = None) -> None:
@@ -406,7 +432,8 @@ class SimWorld:
         if held or not self.config.skip_settled_idle:
             for s in range(steps):
                 for gripper in held:
-                    self.engine.set_target(gripper.vertex, paths[gripper.side][s] + gripper.offset)
+                    for v, offset in gripper.held():
+                        self.engine.set_target(v, paths[gripper.side][s] + offset)
                 self.engine.step(1)
         else:
             self._step_until_settled(steps)
@@ -414,7 +441,8 @@ class SimWorld:
         self.grippers["right"].position = traj.right[-1].copy()
         for gripper in held:
             # Land exactly on the last sample (the substep grid may stop a fraction short).
-            self.engine.set_target(gripper.vertex, gripper.position + gripper.offset)
+            for v, offset in gripper.held():
+                self.engine.set_target(v, gripper.position + offset)
         self.time_s += steps * dt
 
     def _step_until_settled(self, steps: int, chunk: int = 20) -> None:

@@ -10,7 +10,7 @@ from robot_client.params import FlingParams, RandomizeParams
 from robot_client.sim.cell import SimCell
 from robot_client.sim.garments import GARMENT_KINDS, GarmentSpec, build_garment, pattern_area
 from robot_client.sim.mesh import GarmentMesh
-from robot_client.sim.world import SimWorld, coverage_area, cuff_corners
+from robot_client.sim.world import SimWorld, SimWorldConfig, coverage_area, cuff_corners
 
 EDGE = 0.05
 # Fabric stretch allowed at rest after any primitive (edge length over rest length).
@@ -207,6 +207,34 @@ def test_coverage_counts_overlaps_once():
     shifted = positions.copy()
     shifted[4:, 0] += 0.15  # half overlapping
     assert coverage_area(double, shifted, 0.002) == pytest.approx(0.09, rel=0.01)
+
+
+def test_a_gripper_pinching_two_layers_holds_both_and_lets_both_go():
+    spec = GarmentSpec.for_kind("tshirt", edge_length_m=0.07)
+    world = SimWorld.from_spec(spec, config=SimWorldConfig(grasp_layers=2, grasp_noise_m=0.0))
+    x = world.positions
+    front = int(np.argmax(x[:, 2]))  # a vertex of the top (front) layer of the flat shirt
+    result = world.grasp("left", x[front, :2])
+    assert result.ok and x[result.vertex, 2] == pytest.approx(x[:, 2].max())
+    held = world.engine.grasped()
+    assert len(held) >= 2 and result.vertex in held
+    assert x[held, 2].min() < x[result.vertex, 2] - world.engine.collision_distance / 2  # below
+    lift = world.grippers["left"].position + np.array([0.0, 0.0, 0.1])
+    world.execute(
+        DualArmTrajectory(
+            dt=0.01,
+            left=np.linspace(world.grippers["left"].position, lift, 20),
+            right=np.repeat(world.grippers["right"].position[None], 20, axis=0),
+        )
+    )
+    after = world.positions
+    assert np.allclose(after[held] - x[held], [0.0, 0.0, 0.1], atol=1e-9)  # all carried
+    total = sum(world.engine.grasp_force(v) for v in held)
+    assert np.allclose(world.grasp_force("left"), total)
+    world.release("left")
+    assert world.engine.grasped() == [] and not world.holding("left")
+    single = _world(edge=0.07)  # the default pinches the top layer's vertex alone
+    assert single.grasp("left", x[front, :2]).ok and single.engine.grasped() == [front]
 
 
 def test_grasping_takes_the_top_layer_and_reports_failures():
