@@ -8,9 +8,12 @@ does to the fling: for each seed, a Randomize of the simulated cell's garment, i
 frame posted to ``/v1/grasp`` of two services with the shipped models, one per placement
 threshold (``--thresholds``), and a Grasp&Fling from each answer out of the same start
 state, with the same draws. Prints one line a seed and the mean ncov per threshold, with
-the paired t-test's two-sided p of each against the first.
+the paired t-test's two-sided p of each against the first. ``--scd2 A B ...`` compares SCD2
+model folders instead (one service each, the default placement), the first the reference.
 
     OMP_NUM_THREADS=1 nice -n 5 .venv/bin/python bench/placement_fling.py --seeds 0 1 2 3
+    OMP_NUM_THREADS=1 nice -n 5 .venv/bin/python bench/placement_fling.py --seeds 0 1 2 3 \\
+        --scd2 models/scd2 /tmp/scd2-other-threshold
 """
 
 from __future__ import annotations
@@ -48,7 +51,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, nargs="+", required=True)
     parser.add_argument("--garment", default="tshirt")
     parser.add_argument("--thresholds", type=float, nargs="+", default=[0.99, 0.95])
+    parser.add_argument(
+        "--scd2", nargs="+", default=None, help="compare these SCD2 model folders instead"
+    )
     args = parser.parse_args(argv)
+    variants: dict[str, dict] = (
+        {f"scd2 {folder}": {"scd2_model": str(Path(folder).resolve())} for folder in args.scd2}
+        if args.scd2
+        else {f"place threshold {t}": {"grasp_place_threshold": t} for t in args.thresholds}
+    )
 
     from fastapi.testclient import TestClient
 
@@ -57,13 +68,13 @@ def main(argv: list[str] | None = None) -> None:
 
     sim = SimCell(garment=args.garment)
     world = sim.world
-    results: dict[float, list[float]] = {t: [] for t in args.thresholds}
+    results: dict[str, list[float]] = {name: [] for name in variants}
     with ExitStack() as stack:
         clients = {}
-        for t in args.thresholds:
+        for name, overrides in variants.items():
             folder = Path(stack.enter_context(tempfile.TemporaryDirectory()))
-            settings = Settings(data_dir=folder, grasp_place_threshold=t)
-            clients[t] = stack.enter_context(TestClient(create_app(settings)))
+            settings = Settings(data_dir=folder, **overrides)
+            clients[name] = stack.enter_context(TestClient(create_app(settings)))
         for seed in args.seeds:
             start = time.perf_counter()
             world.reset_flat()
@@ -94,11 +105,11 @@ def main(argv: list[str] | None = None) -> None:
                     f"ncov {ncov:.2f}{note}"
                 )
             print(", ".join(line) + f" [{time.perf_counter() - start:.0f} s]", flush=True)
-    first = args.thresholds[0]
+    first = next(iter(variants))
     print(f"{args.garment}, {len(args.seeds)} seeds, ncov after one Grasp&Fling:")
     for t, values in results.items():
         spread = f" (sd {np.std(values, ddof=1):.3f})" if len(values) > 1 else ""
-        text = f"  place threshold {t}: mean {np.mean(values):.3f}{spread}"
+        text = f"  {t}: mean {np.mean(values):.3f}{spread}"
         if t != first and len(values) > 1:
             p = stats.ttest_rel(results[first], values).pvalue
             text += f", paired p against {first}: {p:.3g}"
