@@ -17,7 +17,7 @@ flat in the middle of the table, neck towards the robot, from which ncov is norm
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -349,7 +349,7 @@ class SimWorld:
             gripper.position = self.engine.positions[vertex].copy()
         return self._hold(gripper, vertex)
 
-    def _hold(self, gripper: GripperState, vertex: int, under: list[int] = ()) -> GraspResult:
+    def _hold(self, gripper: GripperState, vertex: int, under: Sequence[int] = ()) -> GraspResult:
         x = self.engine.positions
         gripper.vertex = vertex
         gripper.offset = x[vertex] - gripper.position
