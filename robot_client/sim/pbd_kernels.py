@@ -63,6 +63,17 @@ def moved_beyond(x, x_at_rebuild, limit_sq):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _add_mean(p, dp, count):  # pragma: no cover - compiled
+    """Move each vertex by the mean of the corrections it was handed (``dp`` summed over
+    ``count`` of them; a vertex handed none stays)."""
+    for v in range(p.shape[0]):
+        c = max(count[v], 1.0)
+        p[v, 0] += dp[v, 0] / c
+        p[v, 1] += dp[v, 1] / c
+        p[v, 2] += dp[v, 2] / c
+
+
+@njit(cache=True)
 def _collide_self(
     p, x, pi, pj, share_i, share_j, distance, friction, dp, count
 ):  # pragma: no cover
@@ -101,13 +112,8 @@ def _collide_self(
         dp[j, 2] += sj * mz
         count[i] += 1.0
         count[j] += 1.0
-    if not hit:
-        return
-    for v in range(p.shape[0]):
-        c = max(count[v], 1.0)
-        p[v, 0] += dp[v, 0] / c
-        p[v, 1] += dp[v, 1] / c
-        p[v, 2] += dp[v, 2] / c
+    if hit:
+        _add_mean(p, dp, count)
 
 
 @njit(cache=True)
@@ -211,13 +217,8 @@ def _limit_strain(p, ci, cj, rest, n_stretch, max_strain, w, dp, count):  # prag
         dp[j, 2] -= b * dz * s
         count[i] += 1.0
         count[j] += 1.0
-    if not hit:
-        return
-    for v in range(p.shape[0]):
-        c = max(count[v], 1.0)
-        p[v, 0] += dp[v, 0] / c
-        p[v, 1] += dp[v, 1] / c
-        p[v, 2] += dp[v, 2] / c
+    if hit:
+        _add_mean(p, dp, count)
 
 
 @njit(cache=True)
