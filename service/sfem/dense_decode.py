@@ -58,6 +58,9 @@ def linspace_many(starts: np.ndarray, stops: np.ndarray, counts: np.ndarray) -> 
     return y
 
 
+MIN_TYPE_RUN_CELLS = 3  # a seam changes type along a path only for this many cells or more
+
+
 def trace_skeleton(skeleton: np.ndarray) -> list[np.ndarray]:
     """Polylines (K, 2) of ``x, y`` grid points covering a thin (8-connected) skeleton.
 
@@ -123,6 +126,40 @@ def trace_skeleton(skeleton: np.ndarray) -> list[np.ndarray]:
     return paths
 
 
+def split_by_type(
+    path: np.ndarray, cell_types: np.ndarray, min_run: int
+) -> list[tuple[int, np.ndarray]]:
+    """Cut a path (K, 2) into runs of one type: (type, sub-path), in order along it.
+
+    ``cell_types`` (K,) is each point's type; a run shorter than ``min_run`` points is taken
+    into the run before it (the first into the one after it), so a cell or two of another
+    type along a seam does not cut it. Consecutive runs share their joining point, so the
+    pieces stay connected."""
+    types = np.asarray(cell_types).astype(int)
+    change = np.flatnonzero(np.diff(types)) + 1
+    starts = [0, *change.tolist()]
+    ends = [*change.tolist(), len(types)]
+    runs = [[int(types[a]), a, b] for a, b in zip(starts, ends, strict=True)]
+    while len(runs) > 1:
+        short = [i for i, (_, a, b) in enumerate(runs) if b - a < min_run]
+        if not short:
+            break
+        i = short[0]
+        into = i - 1 if i > 0 else 1
+        lo, hi = min(runs[i][1], runs[into][1]), max(runs[i][2], runs[into][2])
+        runs[into] = [runs[into][0], lo, hi]
+        del runs[i]
+        # Neighbours of one type that now touch are one run.
+        merged = [runs[0]]
+        for t, a, b in runs[1:]:
+            if t == merged[-1][0]:
+                merged[-1][2] = b
+            else:
+                merged.append([t, a, b])
+        runs = merged
+    return [(t, path[a : min(b + 1, len(path))]) for t, a, b in runs]
+
+
 def decode_seams(
     prob: np.ndarray,
     types: list[str] | tuple[str, ...],
@@ -141,16 +178,18 @@ def decode_seams(
     peak = prob.max(axis=0)
     h, w = prob.shape[1:]
     pieces: list[tuple[int, float, float, float, float]] = []  # (type, x1, y1, x2, y2)
-    for t in range(len(types)):
-        mask = (best == t) & (peak >= threshold)
-        if mask.sum() < 2:
-            continue
-        skeleton = skeletonize(mask)
-        for path in trace_skeleton(skeleton):
+    # One skeleton of every cell that is seam of some type, so that a seam whose cells
+    # change their most probable type does not break into fragments; each traced path is
+    # then cut where the type changes for a run of ``MIN_TYPE_RUN_CELLS``.
+    mask = peak >= threshold
+    if mask.sum() >= 2:
+        for path in trace_skeleton(skeletonize(mask)):
             if len(path) < 2:
                 continue
-            pixels = (path + 0.5) * stride
-            pieces.extend((t, *ends) for ends in simplify_polyline(pixels, max_deviation_px))
+            cell_types = best[path[:, 1].astype(int), path[:, 0].astype(int)]
+            for t, run in split_by_type(path, cell_types, MIN_TYPE_RUN_CELLS):
+                pixels = (run + 0.5) * stride
+                pieces.extend((t, *ends) for ends in simplify_polyline(pixels, max_deviation_px))
     if not pieces:
         return []
     # All pieces at once: a piece's confidence is the mean of its type's probability at n

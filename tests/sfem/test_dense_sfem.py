@@ -18,6 +18,7 @@ from service.sfem.dense_decode import (
     decode_seams,
     garment_gate_map,
     gate_by_garment,
+    split_by_type,
     trace_skeleton,
 )
 from service.sfem.dense_infer import DenseDetector, load_detector
@@ -109,6 +110,44 @@ def test_decode_seams_recovers_a_bent_seam_as_two_straight_segments_of_its_type(
     for target in ((4.5 * 4, 30.5 * 4), (20.5 * 4, 30.5 * 4), (20.5 * 4, 6.5 * 4)):
         assert np.min(np.hypot(*(ends - target).T)) <= 8
     assert all(abs(score - 0.9) < 1e-6 for _, score in found)
+
+
+def test_a_seam_whose_cells_change_type_for_a_cell_stays_one_segment():
+    """One straight seam, solid but for two cells that the argmax gives to dotted: the
+    per-type masks would cut it in three; one skeleton of all seam cells keeps it whole."""
+    prob = np.zeros((4, 40, 40))
+    prob[SEAM_TYPES.index("solid"), 20, 4:36] = 0.9
+    prob[SEAM_TYPES.index("dotted"), 20, 18:20] = 0.95
+    found = decode_seams(prob, SEAM_TYPES, 4, 0.5, max_deviation_px=4.0, min_length_px=8.0)
+    assert [s.type for s, _ in found] == ["solid"]
+    ((seg, _),) = found
+    assert abs(seg.x2 - seg.x1) >= 30 * 4 and seg.y1 == seg.y2 == 20.5 * 4
+
+
+def test_a_seam_that_turns_from_one_type_to_another_is_cut_where_it_turns():
+    prob = np.zeros((4, 40, 40))
+    prob[SEAM_TYPES.index("solid"), 30, 4:21] = 0.9  # along the hem...
+    prob[SEAM_TYPES.index("dotted"), 6:30, 20] = 0.9  # ...then up a side seam of another type
+    found = decode_seams(prob, SEAM_TYPES, 4, 0.5, max_deviation_px=4.0, min_length_px=8.0)
+    assert sorted(s.type for s, _ in found) == ["dotted", "solid"]
+    solid = next(s for s, _ in found if s.type == "solid")
+    dotted = next(s for s, _ in found if s.type == "dotted")
+    corner = np.array([20.5 * 4, 30.5 * 4])
+    for seg in (solid, dotted):  # the two pieces meet at the corner
+        ends = np.array([[seg.x1, seg.y1], [seg.x2, seg.y2]])
+        assert np.min(np.hypot(*(ends - corner).T)) <= 8
+
+
+def test_split_by_type_absorbs_short_runs_and_joins_the_pieces():
+    path = np.stack([np.arange(10.0), np.zeros(10)], axis=1)
+    runs = split_by_type(path, np.array([0, 0, 0, 1, 0, 0, 2, 2, 2, 2]), min_run=3)
+    assert [t for t, _ in runs] == [0, 2]
+    (_, first), (_, second) = runs
+    assert first[:, 0].tolist() == [0, 1, 2, 3, 4, 5, 6]  # shares point 6 with the next run
+    assert second[:, 0].tolist() == [6, 7, 8, 9]
+    assert [t for t, _ in split_by_type(path, np.full(10, 3), 3)] == [3]
+    short = split_by_type(path[:2], np.array([1, 2]), 3)  # all runs short: one remains
+    assert len(short) == 1 and len(short[0][1]) == 2
 
 
 def test_decode_seams_below_the_threshold_finds_nothing():
