@@ -34,18 +34,19 @@ grasp_choice = importlib.util.module_from_spec(_GC)
 _GC.loader.exec_module(grasp_choice)
 
 
-def pinch_distance(world, shoulder: int, side: str) -> float:
-    """Fabric distance (m, along the flat pattern's edges) from ``shoulder`` to the vertex a
-    gripper closing at its table position takes."""
-    result = world.grasp(side, world.positions[shoulder, :2], noise=False)
-    world.release(side, rng=np.random.default_rng(0))
-    if not result.ok:
-        return math.inf
-    mesh = world.mesh
+def fabric_distances(mesh, sources: list[int]) -> np.ndarray:
+    """(len(sources), N) distances (m) along the flat pattern's edges from each source."""
     e = mesh.edges()
     length = np.linalg.norm(mesh.uv[e[:, 1]] - mesh.uv[e[:, 0]], axis=1)
     graph = sp.csr_matrix((length, (e[:, 0], e[:, 1])), shape=(mesh.n_vertices,) * 2)
-    return float(dijkstra(graph, directed=False, indices=shoulder)[result.vertex])
+    return dijkstra(graph, directed=False, indices=sources)
+
+
+def pinched_vertex(world, point, side: str) -> int | None:
+    """The vertex a gripper closing at table point ``point`` takes (None: nothing)."""
+    result = world.grasp(side, point, noise=False)
+    world.release(side, rng=np.random.default_rng(0))
+    return result.vertex if result.ok else None
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -63,14 +64,15 @@ def main(argv: list[str] | None = None) -> None:
         data["garment"], args.edge_length, "current", data.get("settings")
     )
     limit = args.near * args.edge_length
+    shoulders = grasp_choice._crossing_vertices(world, "shoulder")
+    fabric = fabric_distances(world.mesh, shoulders)
     groups: dict[int, dict[str, list[float]]] = {}
     for i, seed in enumerate(data["seeds"]):
         grasp_choice._start_state(world, seed)
-        shoulders = grasp_choice._crossing_vertices(world, "shoulder")
-        distances = [
-            pinch_distance(world, v, side)
-            for v, side in zip(shoulders, ("left", "right"), strict=True)
-        ]
+        distances = []
+        for k, (v, side) in enumerate(zip(shoulders, ("left", "right"), strict=True)):
+            taken = pinched_vertex(world, world.positions[v, :2], side)
+            distances.append(math.inf if taken is None else float(fabric[k, taken]))
         count = sum(d <= limit for d in distances)
         row = {"seed": seed, "pinch_cm": [round(100 * d, 1) for d in distances], "taken": count}
         for name in ("shoulders", "shoulder_vertices"):

@@ -2,9 +2,10 @@
 
 ``PbdEngine`` is position-based dynamics (Müller et al. 2007), its substep compiled by
 numba (``pbd_kernels``), its set-up and pair search in numpy and scipy, following the
-recipe of docs/sim.md (its physics half): substeps of 1/400 s, a few Jacobi iterations with averaging and over-relaxation over distance
-constraints (stretch on every edge, soft bending between the opposite vertices of two
-adjacent triangles of one panel, so that the garment folds freely along its sewn edges),
+recipe of docs/sim.md (its physics half): substeps of 1/400 s, a few Jacobi iterations
+with averaging and over-relaxation over distance constraints (stretch on every edge, soft
+bending between the opposite vertices of two adjacent triangles of one panel, so that the
+garment folds freely along its sewn edges),
 self-collision as a minimum distance between non-neighbouring vertices found by a KD-tree,
 Coulomb friction on the table and between layers, air drag, damping and a speed cap.
 A grasped vertex is kinematic: it follows its gripper, and the corrections it hands to
@@ -145,7 +146,7 @@ def _bending_pairs(mesh: GarmentMesh) -> np.ndarray:
 
 
 class PbdEngine:
-    """Vectorised position-based dynamics of one garment (see the module docstring)."""
+    """Position-based dynamics of one garment (see the module docstring)."""
 
     def __init__(self, mesh: GarmentMesh, params: PbdParams | None = None) -> None:
         self.mesh = mesh
@@ -155,7 +156,7 @@ class PbdEngine:
         self._n = n
         self._x = mesh.rest_positions.astype(float).copy()
         self._v = np.zeros_like(self._x)
-        self._faces = mesh.faces
+        self._faces = np.ascontiguousarray(mesh.faces, dtype=np.int64)
 
         uv = mesh.uv
         a, b, c = uv[mesh.faces[:, 0]], uv[mesh.faces[:, 1]], uv[mesh.faces[:, 2]]
@@ -188,12 +189,10 @@ class PbdEngine:
         near = (adjacency + adjacency @ adjacency).tocoo()
         upper = near.row < near.col
         self._excluded = np.unique(near.row[upper].astype(np.int64) * n + near.col[upper])
-        self._n_pairs = 0
         self._pairs = np.zeros((2, 0), dtype=np.int64)
         self._pair_shares = np.zeros((2, 0))
         self._x_at_rebuild = np.full_like(self._x, np.inf)
         self._substep = 0
-        self._faces64 = np.ascontiguousarray(mesh.faces, dtype=np.int64)
         self._normals = np.zeros((n, 3))
         self._ci = np.ascontiguousarray(self._ci, dtype=np.int64)
         self._cj = np.ascontiguousarray(self._cj, dtype=np.int64)
@@ -296,7 +295,6 @@ class PbdEngine:
         w = self._inv_mass_free.copy()
         w[kin] = 0.0
         self._w = w
-        self._kin = kin
         self._free = np.ones(self._n, dtype=bool)
         self._free[kin] = False
         wi, wj = w[self._ci], w[self._cj]
@@ -320,7 +318,7 @@ class PbdEngine:
     # --- dynamics ------------------------------------------------------------------
     def _refresh_normals(self, p: np.ndarray) -> None:
         """Unit vertex normals: the sum of the area-weighted normals of the adjacent faces."""
-        pbd_kernels.vertex_normals(p, self._faces64, self._normals)
+        pbd_kernels.vertex_normals(p, self._faces, self._normals)
 
     def _rebuild_pairs(self, p: np.ndarray) -> None:
         """Candidate self-collision pairs within the distance plus the search margin.
@@ -343,7 +341,6 @@ class PbdEngine:
             share_j = np.where(total > 0, wj / total, 0.0)
         self._pairs = np.ascontiguousarray(pairs.T)
         self._pair_shares = np.ascontiguousarray(np.stack([share_i, share_j]))
-        self._n_pairs = len(pairs)
         self._x_at_rebuild = p.copy()
 
     def _needs_rebuild(self, p: np.ndarray) -> bool:

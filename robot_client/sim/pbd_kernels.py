@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
 
@@ -306,44 +305,3 @@ def substep(
         for a in range(3):
             v[i, a] = (p[i, a] - x[i, a]) / dt
             x[i, a] = p[i, a]
-
-
-def warm_up() -> None:
-    """Compile (or load from the cache) every kernel on a two-triangle cloth."""
-    x = np.array([[0.0, 0.0, 0.1], [0.1, 0.0, 0.1], [0.0, 0.1, 0.1], [0.1, 0.1, 0.1]])
-    faces = np.array([[0, 1, 2], [1, 3, 2]], dtype=np.int64)
-    normals = np.zeros_like(x)
-    vertex_normals(x, faces, normals)
-    moved_beyond(x, x, 1.0)
-    ci = np.array([0, 1, 2, 1], dtype=np.int64)
-    cj = np.array([1, 3, 3, 2], dtype=np.int64)
-    ones = np.ones(4)
-    substep(
-        x.copy(),
-        np.zeros_like(x),
-        normals,
-        np.ones(4, dtype=np.bool_),
-        np.zeros(0, dtype=np.int64),
-        np.zeros((0, 3)),
-        ones,
-        ones,
-        ci,
-        cj,
-        np.full(4, 0.1),
-        0.5 * ones,
-        0.5 * ones,
-        np.full(4, -1, dtype=np.int64),
-        4,
-        np.zeros((0, 4)),
-        np.array([0], dtype=np.int64),
-        np.array([3], dtype=np.int64),
-        np.array([0.5]),
-        np.array([0.5]),
-        np.array([0.0025, -9.81, 0.999, 1.5, 8.0, 0.01, 0.3, 0.8, 0.0, 1.06]),
-        4,
-        2,
-        np.zeros((0, 3)),
-        np.zeros_like(x),
-        np.zeros_like(x),
-        np.zeros(4),
-    )

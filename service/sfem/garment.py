@@ -60,20 +60,14 @@ class GarmentMap:
     height: int
     prob: np.ndarray | None = None  # (h, w) the head's probabilities, for ``at``
 
-    def at(self, threshold: float) -> GarmentMap:
-        """The same map with its regions taken at another probability ``threshold``."""
+    def at(self, threshold: float, *, inside: bool = False) -> GarmentMap:
+        """The same map with its regions taken at another probability ``threshold``; with
+        ``inside``, only within this map's own regions, so that a patch of the table the
+        head is sure of but this map dropped (a region far from the garment) stays dropped."""
         if self.prob is None:
             raise ValueError("this garment map keeps no probabilities to threshold again")
-        return replace(self, mask=garment_regions(self.prob, threshold))
-
-    def within(self, threshold: float) -> GarmentMap:
-        """The regions at a surer ``threshold`` that lie inside this map's own regions: a
-        patch of the table that the head is sure of but that this map dropped (a region
-        much smaller than the garment) stays dropped."""
-        if self.prob is None:
-            raise ValueError("this garment map keeps no probabilities to threshold again")
-        inside = np.where(self.mask, self.prob, 0.0)
-        return replace(self, mask=garment_regions(inside, threshold))
+        prob = np.where(self.mask, self.prob, 0.0) if inside else self.prob
+        return replace(self, mask=garment_regions(prob, threshold))
 
     def near(self, x: float, y: float) -> bool:
         """Whether (x, y) lies on the regions widened by ``GATE_DILATION_CELLS`` (the gate)."""

@@ -103,11 +103,11 @@ def test_the_sure_map_stays_inside_the_offered_regions():
     offered = _prob_map(prob, 0.95)
     assert not offered.contains(*offered.point_of(51, 46))
     assert offered.at(0.99).contains(*offered.point_of(51, 46))  # at() would take the floor
-    sure = offered.within(0.99)
+    sure = offered.at(0.99, inside=True)
     assert not sure.contains(*sure.point_of(51, 46))
     assert sure.contains(*sure.point_of(10, 10))
     with pytest.raises(ValueError, match="no probabilities"):
-        _map(_square()).within(0.9)
+        _map(_square()).at(0.9, inside=True)
 
 
 def test_a_map_taken_at_a_higher_threshold_keeps_only_the_surer_cloth():

@@ -208,14 +208,14 @@ def analyse_upload(
 def placement_maps(garment, threshold: float) -> tuple:
     """The garment maps the chosen points are placed on, in the order they are tried
     (``place_on_garment``): its regions at ``threshold`` (``grasp_place_threshold``) inside
-    its own (``GarmentMap.within``), where the head is sure of cloth, then ``garment`` itself, the map the candidates were offered
-    on. On the real photos the dark clutter lying against a shirt (a power strip, its
-    cables, a monitor foot) reaches the candidates' threshold and joins the shirt's region
-    there, but its probability stays below the shirt's own: at the surer threshold it
-    parts from the shirt and, a region much smaller than the garment, is dropped
-    (``garment_regions``). A map with no cell that sure (a garment the head barely sees)
-    leaves ``garment`` alone."""
-    sure = garment.within(threshold)
+    its own (``GarmentMap.at(threshold, inside=True)``), where the head is sure of cloth,
+    then ``garment`` itself, the map the candidates were offered on. On the real photos
+    the dark clutter lying against a shirt (a power strip, its cables, a monitor foot)
+    reaches the candidates' threshold and joins the shirt's region there, but its
+    probability stays below the shirt's own: at the surer threshold it parts from the
+    shirt and, a region much smaller than the garment, is dropped (``garment_regions``).
+    A map with no cell that sure (a garment the head barely sees) leaves ``garment`` alone."""
+    sure = garment.at(threshold, inside=True)
     return (sure, garment) if sure.mask.any() else (garment,)
 
 
