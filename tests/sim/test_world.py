@@ -235,6 +235,8 @@ def test_a_gripper_pinching_two_layers_holds_both_and_lets_both_go():
     assert world.engine.grasped() == [] and not world.holding("left")
     single = _world(edge=0.07)  # the default pinches the top layer's vertex alone
     assert single.grasp("left", x[front, :2]).ok and single.engine.grasped() == [front]
+    with pytest.raises(ValueError, match="grasp_layers"):
+        SimWorldConfig(grasp_layers=0)
 
 
 def test_grasping_takes_the_top_layer_and_reports_failures():
