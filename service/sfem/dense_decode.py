@@ -1,12 +1,13 @@
 """Decoding the dense SFEM maps (``dense.py``) into segments and crossings; numpy only.
 
-Seam maps → segments: each pixel of the output grid takes the seam type of its most
-probable map when that probability reaches the threshold; each type's mask is thinned to
-a one-pixel skeleton (``skimage.morphology.skeletonize``), the skeleton is traced into
-polylines between its ends and junctions, and every polyline is simplified into straight
-pieces within ``max_deviation_px`` (``geometry.simplify_polyline``, Ramer–Douglas–Peucker).
-A piece's confidence is the mean probability of its type along it. Coordinates leave
-here in model-input pixels (cell centres: ``(i + 0.5) · stride``).
+Seam maps → segments: each cell of the output grid takes the seam type of its most
+probable map when that probability reaches the threshold; the mask of all such cells is
+thinned to one skeleton (``skimage.morphology.skeletonize``) and traced into polylines
+between its ends and junctions; each polyline is moved onto the ridge of the maps
+(``ridge_offsets``, sub-cell), cut where its cells' type changes (``split_by_type``) and
+simplified into straight pieces within ``max_deviation_px`` (``geometry.simplify_polyline``,
+Ramer–Douglas–Peucker). A piece's confidence is the mean probability of its type along it.
+Coordinates leave here in model-input pixels (cell centres: ``(i + 0.5) · stride``).
 
 Crossing heatmaps → crossings: 3×3 peaks above the threshold, most confident first, as
 CenterNet decodes (no NMS).
@@ -59,6 +60,29 @@ def linspace_many(starts: np.ndarray, stops: np.ndarray, counts: np.ndarray) -> 
 
 
 MIN_TYPE_RUN_CELLS = 3  # a seam changes type along a path only for this many cells or more
+
+
+def ridge_offsets(peak: np.ndarray) -> np.ndarray:
+    """(2, H, W) sub-cell offsets (dx, dy) of each cell to the probability-weighted centre of
+    its 3×3 neighbourhood in ``peak`` (H, W), the border repeated outwards.
+
+    The skeleton of a seam two or three cells wide keeps one of its cells, so a traced path
+    lies up to a cell (``stride`` input pixels) off the line the map is centred on; adding
+    these offsets to its cells moves it onto the ridge.
+    """
+    padded = np.pad(np.asarray(peak, dtype=np.float64), 1, mode="edge")
+    h, w = peak.shape
+    total = np.zeros((h, w))
+    sx = np.zeros((h, w))
+    sy = np.zeros((h, w))
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            v = padded[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+            total += v
+            sx += v * dx
+            sy += v * dy
+    total = np.maximum(total, 1e-12)
+    return np.stack([sx / total, sy / total])
 
 
 def trace_skeleton(skeleton: np.ndarray) -> list[np.ndarray]:
@@ -183,11 +207,14 @@ def decode_seams(
     # then cut where the type changes for a run of ``MIN_TYPE_RUN_CELLS``.
     mask = peak >= threshold
     if mask.sum() >= 2:
+        offsets = ridge_offsets(peak)
         for path in trace_skeleton(skeletonize(mask)):
             if len(path) < 2:
                 continue
-            cell_types = best[path[:, 1].astype(int), path[:, 0].astype(int)]
-            for t, run in split_by_type(path, cell_types, MIN_TYPE_RUN_CELLS):
+            cx, cy = path[:, 0].astype(int), path[:, 1].astype(int)
+            cell_types = best[cy, cx]
+            ridge = path + offsets[:, cy, cx].T
+            for t, run in split_by_type(ridge, cell_types, MIN_TYPE_RUN_CELLS):
                 pixels = (run + 0.5) * stride
                 pieces.extend((t, *ends) for ends in simplify_polyline(pixels, max_deviation_px))
     if not pieces:

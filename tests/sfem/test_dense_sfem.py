@@ -18,6 +18,7 @@ from service.sfem.dense_decode import (
     decode_seams,
     garment_gate_map,
     gate_by_garment,
+    ridge_offsets,
     split_by_type,
     trace_skeleton,
 )
@@ -136,6 +137,30 @@ def test_a_seam_that_turns_from_one_type_to_another_is_cut_where_it_turns():
     for seg in (solid, dotted):  # the two pieces meet at the corner
         ends = np.array([[seg.x1, seg.y1], [seg.x2, seg.y2]])
         assert np.min(np.hypot(*(ends - corner).T)) <= 8
+
+
+def test_a_seam_two_cells_wide_is_decoded_on_its_middle_line():
+    """The skeleton of a two-cell band keeps one of its rows; the ridge offsets move the
+    segment to the band's middle, half a cell from either row."""
+    prob = np.zeros((4, 40, 40))
+    prob[SEAM_TYPES.index("solid"), 20:22, 4:36] = 0.9
+    found = decode_seams(prob, SEAM_TYPES, 4, 0.5, max_deviation_px=3.0, min_length_px=8.0)
+    ((seg, _),) = found
+    middle = 21.0 * 4  # between the centres of rows 20 and 21: (20.5 + 21.5) / 2 · 4
+    assert abs(seg.y1 - middle) < 0.5 and abs(seg.y2 - middle) < 0.5
+    # a ridge that is not symmetric: the row with the higher probability draws the line
+    prob[SEAM_TYPES.index("solid"), 21, 4:36] = 0.6
+    ((seg, _),) = decode_seams(prob, SEAM_TYPES, 4, 0.5, 3.0, 8.0)
+    assert 20.5 * 4 < seg.y1 < middle and 20.5 * 4 < seg.y2 < middle
+
+
+def test_ridge_offsets_are_zero_on_a_symmetric_ridge_and_point_to_the_heavier_side():
+    peak = np.zeros((9, 9))
+    peak[4, :] = 1.0
+    dx, dy = ridge_offsets(peak)
+    assert np.allclose(dy[4], 0.0) and np.allclose(dx[4, 1:-1], 0.0)
+    assert np.all(dy[3] > 0) and np.all(dy[5] < 0)  # both neighbours pulled onto the row
+    assert np.all(np.isfinite(ridge_offsets(np.zeros((5, 5)))))  # no probability: no NaN
 
 
 def test_split_by_type_absorbs_short_runs_and_joins_the_pieces():
