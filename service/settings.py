@@ -79,6 +79,11 @@ class Settings(BaseSettings):
     )
     scd2_model: str | None = Field("scd2", description="SCD2 model folder (on the seam-map)")
     onnx_threads: int = Field(2, description="Intra-op threads of onnxruntime sessions")
+    sfem_precision: Literal["int8", "float"] = Field(
+        "int8",
+        description="Serve a dense model folder's 8-bit network on the CPU when its card names "
+        "one (sis quantize), or always its float model.onnx",
+    )
     crossings_per_type: int = Field(2, description="Kept per crossing type after the SCD merge")
     lambda_thres: int = Field(8, description="Algorithm 1's minimum box side, in pixels")
     grasp_garment_threshold: float = Field(

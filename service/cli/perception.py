@@ -1,4 +1,4 @@
-"""``sis train-sfem``, ``sis export`` and ``sis evaluate-sfem``: the shipped detectors' commands.
+"""``sis train-sfem``, ``sis export``, ``sis quantize`` and ``sis evaluate-sfem``: the shipped detectors' commands.
 
 - ``sis train-sfem sle+scd1|scd2`` trains a dense SFEM model (``service/sfem/dense.py``):
   the shared SLE + SCD1 network on images, or SCD2 on seam-maps. Every epoch leaves a
@@ -6,6 +6,8 @@
 - ``sis export FOLDER`` writes the served files of a training folder from the best
   weights (or ``--weights last``), with the decoding thresholds chosen on the validation
   garments, ONNX checked against torch and the files' sha256 in the card.
+- ``sis quantize FOLDER --calib DATA`` writes the folder's 8-bit ONNX network, calibrated
+  on images of the training kind (``service/sfem/quantize.py``), served by default.
 - ``sis evaluate-sfem`` runs the pipeline as served over a dataset and prints the paper's
   metrics beside the outline baseline.
 """
@@ -89,6 +91,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--out", type=Path, default=None, help="served folder to write (default: FOLDER)"
     )
     e.set_defaults(handler=run_export)
+
+    q = subparsers.add_parser(
+        "quantize",
+        help="write a served dense folder's 8-bit ONNX network, calibrated on a dataset",
+        formatter_class=fmt,
+    )
+    q.add_argument("folder", type=Path, help="a served dense model folder (holds model.onnx)")
+    q.add_argument(
+        "--calib", type=Path, required=True, help="DATASET.md folder of the training kind"
+    )
+    q.add_argument("--n", type=int, default=40, help="calibration images (the first N)")
+    q.add_argument(
+        "--sle",
+        type=Path,
+        default=None,
+        help="SCD2: the SLE that draws the calibration seam-maps (default: the shipped one)",
+    )
+    q.add_argument(
+        "--data-command", default="", help="the command that made the data (for the card)"
+    )
+    q.set_defaults(handler=run_quantize)
 
     v = subparsers.add_parser(
         "evaluate-sfem",
@@ -221,6 +244,54 @@ def run_export(args: argparse.Namespace) -> int:
         f"{card.seam_threshold}, crossing threshold {card.crossing_threshold} (chosen on "
         f"{min(len(val_samples), config.val_metric_images)} validation images), ONNX max "
         f"|Δ| {card.onnx_max_abs_diff:.2g}"
+    )
+    return 0
+
+
+def run_quantize(args: argparse.Namespace) -> int:
+    import numpy as np
+    from PIL import Image
+
+    from service.settings import Settings
+    from service.sfem.cards import DenseModelCard, is_dense_folder
+    from service.sfem.dataset import load_dataset
+    from service.sfem.dense_infer import DenseDetector
+    from service.sfem.inference import ModelLoadError
+    from service.sfem.quantize import QuantizationError, quantize_folder
+
+    if args.n < 1:
+        return fail(f"--n must be at least 1, got {args.n}")
+    if not is_dense_folder(args.folder):
+        return fail(f"{args.folder} is not a dense model folder (no dense card.json)")
+    try:
+        items = list(load_dataset(args.calib))[: args.n]
+    except (FileNotFoundError, ValueError) as exc:
+        return fail(f"--calib {args.calib}: {exc}")
+    if not items:
+        return fail(f"--calib {args.calib} has no images")
+    images = []
+    for item in items:
+        try:
+            with Image.open(item.image_path) as im:
+                images.append(np.asarray(im.convert("RGB")))
+        except OSError as exc:  # missing, truncated or not an image
+            return fail(f"cannot read calibration image {item.image_path}: {exc}")
+    sle = None
+    try:
+        if DenseModelCard.load(args.folder).task == "scd2":
+            settings = Settings()
+            sle_path = args.sle or settings.model_path(settings.sle_model)
+            if sle_path is None:
+                return fail("an SCD2 folder is calibrated on seam-maps: give --sle")
+            sle = DenseDetector(sle_path, backend="onnx", precision="float")
+        card = quantize_folder(args.folder, images, str(args.calib), args.data_command, sle)
+    except (ModelLoadError, QuantizationError, ValueError) as exc:
+        return fail(str(exc))
+    info = card.int8 or {}
+    print(
+        f"wrote {args.folder / str(card.int8_file)} ({len(images)} calibration images): "
+        f"max |Δ probability| {info.get('max_abs_prob_diff', float('nan')):.3g}, seam-line "
+        f"IoU against the float network {show(info.get('agreement_iou'))}"
     )
     return 0
 

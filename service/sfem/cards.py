@@ -151,6 +151,10 @@ class DenseModelCard(_Card):
     threads: int = 0
     best_val_score: float | None = None
     files_sha256: dict[str, str] = Field(default_factory=dict)
+    int8_file: str | None = Field(
+        None, description="The 8-bit copy of onnx_file served on the CPU (sis quantize)"
+    )
+    int8: dict | None = Field(None, description="How the 8-bit copy was calibrated and checked")
     init_from: dict | None = Field(
         None, description="The model this one was fine-tuned from, and how that was trained"
     )

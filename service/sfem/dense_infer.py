@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -34,6 +34,8 @@ from service.sfem.inference import (
     to_input,
 )
 from service.sfem.vocabulary import split_sle_class
+
+Precision = Literal["int8", "float"]
 
 SEAMS_OUTPUT = "seams"
 CROSSINGS_OUTPUT = "crossings"
@@ -81,7 +83,13 @@ class DenseOutput:
 class DenseDetector:
     """A dense model folder, ready to analyse RGB images (module docstring)."""
 
-    def __init__(self, folder: Path, backend: Backend = "auto", threads: int = 2):
+    def __init__(
+        self,
+        folder: Path,
+        backend: Backend = "auto",
+        threads: int = 2,
+        precision: Precision = "int8",
+    ):
         self.folder = Path(folder)
         if not self.folder.is_dir():
             raise ModelLoadError(f"model folder not found: {self.folder}")
@@ -93,6 +101,9 @@ class DenseDetector:
             raise ModelLoadError(f"invalid model card in {self.folder}: {exc}") from exc
         if backend not in ("auto", "onnx", "torch"):
             raise ValueError(f"unknown backend {backend!r}; expected auto, onnx or torch")
+        if precision not in ("int8", "float"):
+            raise ValueError(f"unknown precision {precision!r}; expected int8 or float")
+        self.precision = precision
         self.backend = ("torch" if cuda_available() else "onnx") if backend == "auto" else backend
         self._run = self._load_torch() if self.backend == "torch" else self._load_onnx(threads)
 
@@ -108,8 +119,16 @@ class DenseDetector:
     def has_crossings(self) -> bool:
         return self.card.config.crossing_types > 0
 
+    @property
+    def onnx_file(self) -> Path:
+        """The ONNX file served on the CPU: the card's 8-bit copy at precision int8, when it
+        names one, else the float network."""
+        int8 = self.card.int8_file
+        name = int8 if self.precision == "int8" and int8 else self.card.onnx_file
+        return self.folder / name
+
     def _load_onnx(self, threads: int):
-        session, name = onnx_session(self.folder / self.card.onnx_file, threads)
+        session, name = onnx_session(self.onnx_file, threads)
         return lambda x: tuple(session.run(None, {name: x}))
 
     def _load_torch(self):
@@ -206,10 +225,11 @@ def to_original_segment(seg: SegmentLabel, box: Letterbox) -> SegmentLabel:
     )
 
 
-def load_detector(folder: Path, threads: int = 2) -> Any:
-    """A box ``Detector`` or a ``DenseDetector``, whichever the folder's card describes."""
+def load_detector(folder: Path, threads: int = 2, precision: Precision = "int8") -> Any:
+    """A box ``Detector`` or a ``DenseDetector``, whichever the folder's card describes; a
+    dense folder's 8-bit network is served at precision int8 when its card names one."""
     from service.sfem.inference import Detector
 
     if is_dense_folder(folder):
-        return DenseDetector(folder, threads=threads)
+        return DenseDetector(folder, threads=threads, precision=precision)
     return Detector(folder, threads=threads)

@@ -320,7 +320,8 @@ def save_torch(obj: dict, path: Path) -> None:
 
 
 def export_folder(model: DenseSeamNet, folder: Path, card: DenseModelCard) -> DenseModelCard:
-    """Write ``checkpoint.pt``, ``model.onnx`` (checked) and ``card.json`` with file hashes."""
+    """Write ``checkpoint.pt``, ``model.onnx`` (checked) and ``card.json`` with file hashes;
+    an 8-bit copy of earlier weights (``quantize.py``) is removed, not left stale."""
     folder.mkdir(parents=True, exist_ok=True)
     save_torch(
         {
@@ -331,6 +332,9 @@ def export_folder(model: DenseSeamNet, folder: Path, card: DenseModelCard) -> De
         folder / card.checkpoint_file,
     )
     card.onnx_max_abs_diff = export_onnx(model, folder / card.onnx_file, card.imgsz)
+    if card.int8_file is not None:  # an 8-bit copy of the old weights: stale now
+        (folder / card.int8_file).unlink(missing_ok=True)
+    card.int8_file = card.int8 = None
     card.files_sha256 = {
         name: sha256(folder / name) for name in (card.onnx_file, card.checkpoint_file)
     }

@@ -369,7 +369,9 @@ class SeamPipeline:
                     continue
                 key = path.resolve()
                 if key not in loaded:
-                    loaded[key] = load_detector(path, threads=settings.onnx_threads)
+                    loaded[key] = load_detector(
+                        path, threads=settings.onnx_threads, precision=settings.sfem_precision
+                    )
                 models[name] = loaded[key]
             except ModelLoadError as exc:
                 raise ModelLoadError(f"settings.{name}_model: {exc}") from exc

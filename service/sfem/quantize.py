@@ -1,0 +1,170 @@
+"""An 8-bit copy of a dense model folder's ONNX network, for serving on the CPU.
+
+``quantize_folder`` writes ``model-int8.onnx`` beside ``model.onnx``: onnxruntime's static
+quantization (QDQ, weights int8 per output channel, activations uint8), its activation
+ranges calibrated on images of the training kind. An SLE+SCD1 folder is calibrated on the
+camera images; an SCD2 folder on the seam-maps an SLE draws on them, which is what SCD2 is
+served. The 8-bit network is checked against the float one on the same images: the
+largest difference of any output probability, and the seam-line IoU of the two decodings
+(``agreement_iou``), are recorded in the card's ``int8`` entry with the calibration data,
+and the file's hash joins ``files_sha256``. The service serves the 8-bit file when the card
+names one and ``settings.sfem_precision`` is ``int8`` (the default).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from service.sfem.cards import DenseModelCard
+from service.sfem.dense_decode import Decoding, decode_all, sigmoid
+from service.sfem.evaluate import seam_line_iou
+from service.sfem.inference import ModelLoadError, onnx_session, to_input
+
+INT8_FILE = "model-int8.onnx"
+INPUT_NAME = "images"
+# An 8-bit network whose probabilities leave the float network's by more than this is
+# refused: the calibration did not cover what the network sees.
+MAX_PROB_DIFF = 0.5
+
+
+class QuantizationError(RuntimeError):
+    """The 8-bit network could not be made, or it does not follow the float network."""
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def calibration_inputs(
+    card: DenseModelCard, images: list[np.ndarray], sle: Any | None = None
+) -> list[np.ndarray]:
+    """The network inputs (1, 3, S, S) float32 of ``images`` as the folder is served them:
+    the letterboxed image, or for SCD2 the letterboxed seam-map ``sle`` draws on it."""
+    from service.sfem.seam_map import draw_seam_map
+
+    if card.task == "scd2" and sle is None:
+        raise QuantizationError("an SCD2 folder is calibrated on seam-maps: give an SLE")
+    out = []
+    for image in images:
+        if card.task == "scd2":
+            assert sle is not None
+            image = draw_seam_map(image, [s for s, _, _ in sle.analyse(image).segments])
+        x, _ = to_input(image, card.imgsz)
+        out.append(np.ascontiguousarray(x, dtype=np.float32))
+    return out
+
+
+def _outputs(session_and_name, x: np.ndarray) -> list[np.ndarray]:
+    session, name = session_and_name
+    return list(session.run(None, {name: x}))
+
+
+def compare(card: DenseModelCard, float_file: Path, int8_file: Path, inputs: list[np.ndarray]):
+    """(largest |Δ probability| over all outputs, mean seam-line IoU of the two decodings or
+    None without a seam head) of the 8-bit network against the float one."""
+    ref = onnx_session(float_file, 2)
+    got = onnx_session(int8_file, 2)
+    decoding = Decoding.of(card)
+    worst, ious = 0.0, []
+    for x in inputs:
+        a, b = _outputs(ref, x), _outputs(got, x)
+        for u, v in zip(a, b, strict=True):
+            if u.size:
+                worst = max(worst, float(np.abs(sigmoid(u) - sigmoid(v)).max()))
+        if card.config.seam_types:
+            garment = a[2][0] if len(a) > 2 else None
+            garment_q = b[2][0] if len(b) > 2 else None
+            da = decode_all(a[0][0], None, garment, decoding).segments
+            db = decode_all(b[0][0], None, garment_q, decoding).segments
+            iou = seam_line_iou(
+                [s for s, _ in db], [s for s, _ in da], card.imgsz, card.imgsz, card.imgsz / 64
+            )
+            if iou is not None:
+                ious.append(iou)
+    return worst, (float(np.mean(ious)) if ious else None)
+
+
+def quantize_folder(
+    folder: Path,
+    images: list[np.ndarray],
+    data: str,
+    data_command: str = "",
+    sle: Any | None = None,
+) -> DenseModelCard:
+    """Write ``folder/model-int8.onnx`` calibrated on ``images`` (RGB uint8) and record it
+    in the folder's card; ``data`` names the images' dataset for the card."""
+    from sis_contract.files import atomic_write_bytes
+
+    try:
+        from onnxruntime.quantization import (
+            CalibrationDataReader,
+            CalibrationMethod,
+            QuantFormat,
+            QuantType,
+            quantize_static,
+        )
+        from onnxruntime.quantization.shape_inference import quant_pre_process
+    except ImportError as exc:  # the onnx package is a training extra
+        raise QuantizationError(f"onnxruntime's quantization tools need onnx: {exc}") from exc
+
+    folder = Path(folder)
+    card = DenseModelCard.load(folder)
+    float_file = folder / card.onnx_file
+    if not float_file.is_file():
+        raise QuantizationError(f"{float_file} not found: export the folder first")
+    if not images:
+        raise QuantizationError("no calibration images")
+    inputs = calibration_inputs(card, images, sle)
+
+    class Reader(CalibrationDataReader):
+        def __init__(self) -> None:
+            self._it: Iterator[dict[str, np.ndarray]] = iter({INPUT_NAME: x} for x in inputs)
+
+        def get_next(self) -> dict[str, np.ndarray] | None:
+            return next(self._it, None)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        pre = Path(tmp) / "pre.onnx"
+        out = Path(tmp) / INT8_FILE
+        quant_pre_process(str(float_file), str(pre))
+        quantize_static(
+            str(pre),
+            str(out),
+            Reader(),
+            quant_format=QuantFormat.QDQ,
+            per_channel=True,
+            activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8,
+            calibrate_method=CalibrationMethod.MinMax,
+        )
+        try:
+            worst, agreement = compare(card, float_file, out, inputs)
+        except ModelLoadError as exc:
+            raise QuantizationError(f"the 8-bit network does not load: {exc}") from exc
+        if not worst <= MAX_PROB_DIFF:
+            raise QuantizationError(
+                f"the 8-bit network's probabilities differ from the float one's by {worst:.3g} "
+                f"(> {MAX_PROB_DIFF}) on its own calibration images"
+            )
+        atomic_write_bytes(folder / INT8_FILE, out.read_bytes())
+    card.int8_file = INT8_FILE
+    card.int8 = {
+        "method": "onnxruntime quantize_static: QDQ, int8 weights per channel, uint8 "
+        "activations, MinMax calibration",
+        "calibration_data": data,
+        "calibration_command": data_command,
+        "calibration_images": len(images),
+        "calibrated_on": "seam-maps drawn by the SLE" if card.task == "scd2" else "images",
+        "max_abs_prob_diff": worst,
+        "agreement_iou": agreement,
+        "float_sha256": sha256(float_file),
+    }
+    card.files_sha256[INT8_FILE] = sha256(folder / INT8_FILE)
+    card.save(folder)
+    return card
