@@ -138,7 +138,7 @@ class DenseModelCard(_Card):
     seam_threshold: float = Field(0.5, gt=0, lt=1, description="Seam probability of a seam pixel")
     crossing_threshold: float = Field(0.3, gt=0, lt=1, description="Minimum crossing confidence")
     min_segment_px: float = Field(8.0, ge=0, description="Shortest segment kept, input pixels")
-    max_deviation_px: float = Field(4.0, gt=0, description="Simplification tolerance, input px")
+    max_deviation_px: float = Field(3.0, gt=0, description="Simplification tolerance, input px")
     crossing_box_px: float = Field(24.0, gt=0, description="Side of a crossing's box, input px")
     garment_threshold: float = Field(
         0.5, gt=0, lt=1, description="Garment probability below which detections are dropped"
