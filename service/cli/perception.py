@@ -307,7 +307,7 @@ PAPER_FIGURES = {  # Sec. V-A, real photographs
 }
 
 
-def record_in_card(folder: Path, report) -> None:
+def record_in_card(folder: Path, report, precision: str = "int8") -> None:
     """The report's headline figures into ``folder``'s card, beside the paper's."""
     from service.sfem.dense import DenseModelCard, is_dense_folder
 
@@ -332,6 +332,7 @@ def record_in_card(folder: Path, report) -> None:
     )
     figures["crossing_by_type"] = [c.model_dump() for c in report.crossing_by_type]
     figures["paper_real"] = PAPER_FIGURES
+    figures["precision"] = precision
     card.metrics.setdefault("evaluation", {})[Path(report.dataset).name] = figures
     card.save(folder)
 
@@ -348,9 +349,15 @@ def run_evaluate(args: argparse.Namespace) -> int:
         scd2_path = args.scd2 or settings.model_path(settings.scd2_model)
         if sle_path is None or scd2_path is None:
             return fail("no SLE or SCD2 model: give --sle and --scd2")
-        sle = load_detector(sle_path)
-        scd1 = load_detector(args.scd1) if args.scd1 else sle
-        pipeline = SeamPipeline(sle=sle, scd1=scd1, scd2=load_detector(scd2_path))
+
+        def load(path: Path):
+            return load_detector(
+                path, threads=settings.onnx_threads, precision=settings.sfem_precision
+            )
+
+        sle = load(sle_path)
+        scd1 = load(args.scd1) if args.scd1 else sle
+        pipeline = SeamPipeline(sle=sle, scd1=scd1, scd2=load(scd2_path))
         report = evaluate_pipeline(pipeline, args.data, limit=args.limit)
     except (ValueError, FileNotFoundError, ModelLoadError) as exc:
         return fail(str(exc))
@@ -359,8 +366,14 @@ def run_evaluate(args: argparse.Namespace) -> int:
         args.out.write_text(report.model_dump_json(indent=2) + "\n")
     if args.record:
         for folder in {Path(d.folder).resolve() for d in pipeline.models.values() if d}:
-            record_in_card(folder, report)
+            record_in_card(folder, report, settings.sfem_precision)
+    served = ", ".join(
+        f"{name} {Path(getattr(d, 'onnx_file', d.folder)).name}"
+        for name, d in pipeline.models.items()
+        if d is not None
+    )
     print(f"{report.images} images of {report.dataset} ({', '.join(report.categories)})")
+    print(f"served: {served} (SIS_SFEM_PRECISION={settings.sfem_precision})")
     print(
         f"seam-line IoU ({report.line_thickness_px:g} px lines): {show(report.seam_line_iou)}"
         f"   outline baseline: {show(report.outline_baseline_iou)}   (paper, real: 0.734)"
