@@ -41,7 +41,10 @@ def shipped_env(monkeypatch):
 def test_every_shipped_file_matches_its_card(name):
     folder = models_dir() / name
     card = DenseModelCard.load(folder)
-    assert set(card.files_sha256) == {card.onnx_file, card.checkpoint_file}
+    # the float network, its torch weights and the 8-bit network served on the CPU
+    assert card.int8_file is not None and card.int8 is not None
+    assert set(card.files_sha256) == {card.onnx_file, card.checkpoint_file, card.int8_file}
+    assert card.int8["float_sha256"] == card.files_sha256[card.onnx_file]
     for file, digest in card.files_sha256.items():
         path = folder / file
         assert path.stat().st_size <= MAX_FILE_BYTES, f"{path} is over 20 MB"
@@ -57,6 +60,8 @@ def test_the_defaults_load_the_shipped_models_sharing_one_network(shipped_env, t
     assert isinstance(sle, DenseDetector) and sle.folder == models_dir() / "sle_scd1"
     assert scd1 is sle  # one forward pass serves the SLE and SCD1 heads
     assert isinstance(scd2, DenseDetector) and scd2.task == "scd2"
+    for detector in (sle, scd2):  # the 8-bit networks by default
+        assert detector.onnx_file == detector.folder / str(detector.card.int8_file)
 
 
 def test_a_model_folder_given_by_setting_overrides_the_shipped_one(shipped_env, tmp_path):
