@@ -1,6 +1,7 @@
 """POST /v1/grasp with the shipped models: p50/p95 latency and requests/s with K clients.
 
     .venv/bin/python bench/sfem_latency.py [--image PATH] [--runs 40] [--clients 4] [--threads 2]
+        [--precision int8|float]
 
 The image (default: the held-out simulated one in ``tests/data/sim/``, 640 × 640) is
 posted as PNG to a real uvicorn server on 127.0.0.1 with the default settings (the
@@ -52,6 +53,12 @@ def main() -> None:
     parser.add_argument("--clients", type=int, default=4)
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
+    parser.add_argument(
+        "--precision",
+        choices=("int8", "float"),
+        default="int8",
+        help="the 8-bit networks (served by default) or the float model.onnx files",
+    )
     args = parser.parse_args()
     for name in ("SIS_SLE_MODEL", "SIS_SCD1_MODEL", "SIS_SCD2_MODEL"):
         os.environ.pop(name, None)
@@ -67,7 +74,12 @@ def main() -> None:
     Image.fromarray(image).save(buf, format="PNG")
     png = buf.getvalue()
     with tempfile.TemporaryDirectory() as tmp:
-        settings = Settings(data_dir=Path(tmp), onnx_threads=args.threads, port=free_port())
+        settings = Settings(
+            data_dir=Path(tmp),
+            onnx_threads=args.threads,
+            port=free_port(),
+            sfem_precision=args.precision,
+        )
         app = create_app(settings)
         server = uvicorn.Server(
             uvicorn.Config(app, host="127.0.0.1", port=settings.port, log_level="warning")
@@ -83,7 +95,10 @@ def main() -> None:
             except httpx.TransportError:
                 time.sleep(0.2)
         ready = httpx.get(f"{url}/readyz").json()
-        print(f"image {args.image.name} {image.shape[1]}×{image.shape[0]}; readyz: {ready}")
+        print(
+            f"image {args.image.name} {image.shape[1]}×{image.shape[0]}, precision "
+            f"{args.precision}; readyz: {ready}"
+        )
 
         def post(client: httpx.Client) -> tuple[float, dict]:
             t0 = time.perf_counter()
