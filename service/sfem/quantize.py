@@ -2,7 +2,9 @@
 
 ``quantize_folder`` writes ``model-int8.onnx`` beside ``model.onnx``: onnxruntime's static
 quantization (QDQ, weights int8 per output channel, activations uint8), its activation
-ranges calibrated on images of the training kind. An SLE+SCD1 folder is calibrated on the
+ranges calibrated on images of the training kind; the convolutions that write the outputs
+stay in float, so the logits the service thresholds (the garment map at 0.99) keep their
+resolution. An SLE+SCD1 folder is calibrated on the
 camera images; an SCD2 folder on the seam-maps an SLE draws on them, which is what SCD2 is
 served. The 8-bit network is checked against the float one on the same images: the
 largest difference of any output probability, and the seam-line IoU of the two decodings
@@ -39,6 +41,15 @@ class QuantizationError(RuntimeError):
 
 def sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def output_nodes(model_file: Path) -> list[str]:
+    """The names of the nodes that write the graph's outputs (the heads' last convolutions)."""
+    import onnx
+
+    model = onnx.load(str(model_file))
+    outputs = {o.name for o in model.graph.output}
+    return [n.name for n in model.graph.node if outputs.intersection(n.output)]
 
 
 def calibration_inputs(
@@ -96,6 +107,7 @@ def quantize_folder(
     data: str,
     data_command: str = "",
     sle: Any | None = None,
+    keep_outputs_float: bool = True,
 ) -> DenseModelCard:
     """Write ``folder/model-int8.onnx`` calibrated on ``images`` (RGB uint8) and record it
     in the folder's card; ``data`` names the images' dataset for the card."""
@@ -133,6 +145,7 @@ def quantize_folder(
         pre = Path(tmp) / "pre.onnx"
         out = Path(tmp) / INT8_FILE
         quant_pre_process(str(float_file), str(pre))
+        exclude = output_nodes(pre) if keep_outputs_float else []
         quantize_static(
             str(pre),
             str(out),
@@ -142,6 +155,7 @@ def quantize_folder(
             activation_type=QuantType.QUInt8,
             weight_type=QuantType.QInt8,
             calibrate_method=CalibrationMethod.MinMax,
+            nodes_to_exclude=exclude,
         )
         try:
             worst, agreement = compare(card, float_file, out, inputs)
@@ -156,7 +170,8 @@ def quantize_folder(
     card.int8_file = INT8_FILE
     card.int8 = {
         "method": "onnxruntime quantize_static: QDQ, int8 weights per channel, uint8 "
-        "activations, MinMax calibration",
+        "activations, MinMax calibration"
+        + ("; the heads' last convolutions kept in float" if exclude else ""),
         "calibration_data": data,
         "calibration_command": data_command,
         "calibration_images": len(images),

@@ -170,3 +170,20 @@ def test_quantize_refuses_bad_input_and_changes_nothing(tmp_path, calib, capsys)
     with pytest.raises(QuantizationError, match="export the folder first"):
         quantize_folder(folder, images_of(calib), str(calib))
     assert (folder / "card.json").read_bytes() == before and not (folder / INT8_FILE).exists()
+
+
+def test_the_heads_last_convolutions_stay_in_float(tmp_path, calib):
+    import onnx
+
+    def producers(folder: Path) -> set[str]:
+        model = onnx.load(str(folder / INT8_FILE))
+        outputs = {o.name for o in model.graph.output}
+        return {n.op_type for n in model.graph.node if outputs.intersection(n.output)}
+
+    kept = make_folder(tmp_path / "kept")
+    quantize_folder(kept, images_of(calib)[:2], str(calib))
+    assert producers(kept) == {"Conv"}  # the logits leave a float convolution
+    assert "kept in float" in DenseModelCard.load(kept).int8["method"]
+    every = make_folder(tmp_path / "every")
+    quantize_folder(every, images_of(calib)[:2], str(calib), keep_outputs_float=False)
+    assert producers(every) == {"DequantizeLinear"}  # quantized, then dequantized
