@@ -1,6 +1,8 @@
 """Serving a dense SFEM model folder (``dense.py``): onnxruntime on the CPU, torch on CUDA.
 
-A folder holds ``model.onnx``, ``checkpoint.pt`` and ``card.json`` (``DenseModelCard``).
+A folder holds ``model.onnx``, ``checkpoint.pt`` and ``card.json`` (``DenseModelCard``),
+and once quantized (``quantize.py``) ``model-int8.onnx``, which onnxruntime serves unless
+the precision asked for is ``float``.
 ``DenseDetector.analyse`` letterboxes an RGB image to the card's input size, runs the
 network once and decodes both heads (``dense_decode``): the SLE head's segments, classed
 into the 16 oriented categories by Algorithm 1, and the crossing head's crossings, all in
