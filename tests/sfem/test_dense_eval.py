@@ -120,11 +120,41 @@ def test_evaluate_sfem_records_its_figures_in_the_cards(data, tmp_path, capsys):
     args = ["evaluate-sfem", "--data", str(data), "--sle", str(folders["sle+scd1"])]
     args += ["--scd2", str(folders["scd2"]), "--out", str(tmp_path / "r.json"), "--record"]
     assert main(args) == 0
-    assert "seam-line IoU" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "seam-line IoU" in out and "sle model.onnx" in out  # no 8-bit copy: float
     for folder in folders.values():
         figures = DenseModelCard.load(folder).metrics["evaluation"][data.name]
         assert figures["images"] == 4 and figures["paper_real"]["seam_line_iou"] == 0.734
         assert figures["garment_iou"] is not None or folder == folders["scd2"]
+        assert figures["precision"] == "int8"  # the setting asked for, recorded
+
+
+def test_evaluate_sfem_serves_the_8bit_networks_unless_told_float(
+    data, tmp_path, capsys, monkeypatch
+):
+    import warnings
+
+    from PIL import Image
+    from test_dense_sfem import tiny
+
+    from service.cli import main
+    from service.sfem.dense_train import train_dense
+    from service.sfem.quantize import quantize_folder
+
+    for task in ("sle+scd1", "scd2"):
+        config = tiny(data, tmp_path / task, task=task, epochs=1, val_metric_images=2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            train_dense(config)
+    images = [np.asarray(Image.open(p).convert("RGB")) for p in sorted((data / "images").iterdir())]
+    quantize_folder(tmp_path / "sle+scd1", images[:2], str(data))
+    args = ["evaluate-sfem", "--data", str(data), "--sle", str(tmp_path / "sle+scd1")]
+    args += ["--scd2", str(tmp_path / "scd2")]
+    assert main(args) == 0
+    assert "sle model-int8.onnx" in capsys.readouterr().out
+    monkeypatch.setenv("SIS_SFEM_PRECISION", "float")
+    assert main(args) == 0
+    assert "sle model.onnx" in capsys.readouterr().out
 
 
 def test_evaluate_sfem_on_a_missing_folder_says_so(tmp_path, capsys):
