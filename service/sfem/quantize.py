@@ -4,9 +4,8 @@
 quantization (QDQ, weights int8 per output channel, activations uint8), its activation
 ranges calibrated on images of the training kind; the convolutions that write the outputs
 stay in float, so the logits the service thresholds (the garment map at 0.99) keep their
-resolution. An SLE+SCD1 folder is calibrated on the
-camera images; an SCD2 folder on the seam-maps an SLE draws on them, which is what SCD2 is
-served. The 8-bit network is checked against the float one on the same images: the
+resolution. An SLE+SCD1 folder is calibrated on the camera images; an SCD2 folder on the
+seam-maps an SLE draws on them, which is what SCD2 is served. The 8-bit network is checked against the float one on the same images: the
 largest difference of any output probability, and the seam-line IoU of the two decodings
 (``agreement_iou``), are recorded in the card's ``int8`` entry with the calibration data,
 and the file's hash joins ``files_sha256``. The service serves the 8-bit file when the card
