@@ -197,6 +197,11 @@ def run_train(args: argparse.Namespace) -> int:
         f"crossings P {val.get('crossing_precision')} R {val.get('crossing_recall')}); "
         f"ONNX checked (max |Δ| {card.onnx_max_abs_diff:.2g}); served folder {args.out}"
     )
+    sle = f" --sle {shlex.quote(str(args.sle))}" if card.task == "scd2" and args.sle else ""
+    print(
+        f"served in float; for the 8-bit network the service runs by default: sis quantize "
+        f"{shlex.quote(str(args.out))} --calib DATASET{sle} (images of the training kind)"
+    )
     return 0
 
 

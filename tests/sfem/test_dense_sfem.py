@@ -509,3 +509,21 @@ def test_export_refuses_a_folder_without_last_pt(tmp_path, capsys):
 
     assert main(["export", str(tmp_path)]) == 2
     assert "last.pt not found" in capsys.readouterr().err
+
+
+def test_train_sfem_from_the_command_line_serves_a_folder_and_says_how_to_quantize(
+    data, tmp_path, capsys
+):
+    from service.cli import main
+
+    out = tmp_path / "cli"
+    argv = ["train-sfem", "sle+scd1", "--data", str(data), "--out", str(out), "--imgsz", "64"]
+    argv += ["--crop", "64", "--epochs", "1", "--base-channels", "4", "--threads", "1"]
+    argv += ["--val-fraction", "0.5", "--batch", "4"]
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "the trained model predicts nothing", UserWarning)
+        assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert f"served folder {out}" in printed
+    assert f"sis quantize {out} --calib" in printed
+    assert is_dense_folder(out) and DenseModelCard.load(out).int8_file is None
