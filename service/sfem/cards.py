@@ -8,6 +8,7 @@ apart from the networks: serving needs neither torch nor the training code.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from datetime import UTC, datetime
 from pathlib import Path
@@ -159,6 +160,15 @@ class DenseModelCard(_Card):
         None, description="The model this one was fine-tuned from, and how that was trained"
     )
     metrics: dict = Field(default_factory=dict, description="Evaluations, by dataset name")
+
+
+def file_sha256(path: Path) -> str:
+    """The sha256 of a file, read in 1 MiB chunks: what a card's ``files_sha256`` holds."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def is_dense_folder(folder: Path) -> bool:

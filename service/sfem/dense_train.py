@@ -21,7 +21,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import math
@@ -38,6 +37,7 @@ from pydantic import BaseModel, Field
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from service.sfem.cards import file_sha256
 from service.sfem.data import (
     Augmentation,
     Sample,
@@ -270,14 +270,6 @@ class DenseDataset:
 # --- export ----------------------------------------------------------------------------------
 
 
-def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def export_onnx(model: DenseSeamNet, path: Path, imgsz: int, atol: float = ONNX_ATOL) -> float:
     """Export for a (1, C, imgsz, imgsz) input; returns max |onnxruntime − torch| (checked)."""
     import onnxruntime as ort
@@ -336,7 +328,7 @@ def export_folder(model: DenseSeamNet, folder: Path, card: DenseModelCard) -> De
         (folder / card.int8_file).unlink(missing_ok=True)
     card.int8_file = card.int8 = None
     card.files_sha256 = {
-        name: sha256(folder / name) for name in (card.onnx_file, card.checkpoint_file)
+        name: file_sha256(folder / name) for name in (card.onnx_file, card.checkpoint_file)
     }
     card.save(folder)
     return card
@@ -558,7 +550,7 @@ def load_initial_weights(model: DenseSeamNet, folder: Path, config: DenseTrainCo
     print(f"--init: starting from {folder} (best epoch {base.best_epoch} of its run)")
     return {
         "folder": str(folder),
-        "checkpoint_sha256": sha256(checkpoint),
+        "checkpoint_sha256": file_sha256(checkpoint),
         "dataset": base.dataset,
         "data_command": base.data_command,
         "train_command": base.train_command,

@@ -14,7 +14,6 @@ names one and ``settings.sfem_precision`` is ``int8`` (the default).
 
 from __future__ import annotations
 
-import hashlib
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -22,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from service.sfem.cards import DenseModelCard
+from service.sfem.cards import DenseModelCard, file_sha256
 from service.sfem.dense_decode import Decoding, decode_all, sigmoid
 from service.sfem.evaluate import seam_line_iou
 from service.sfem.inference import ModelLoadError, onnx_session, to_input
@@ -36,10 +35,6 @@ MAX_PROB_DIFF = 0.5
 
 class QuantizationError(RuntimeError):
     """The 8-bit network could not be made, or it does not follow the float network."""
-
-
-def sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def output_nodes(model_file: Path) -> list[str]:
@@ -177,8 +172,8 @@ def quantize_folder(
         "calibrated_on": "seam-maps drawn by the SLE" if card.task == "scd2" else "images",
         "max_abs_prob_diff": worst,
         "agreement_iou": agreement,
-        "float_sha256": sha256(float_file),
+        "float_sha256": file_sha256(float_file),
     }
-    card.files_sha256[INT8_FILE] = sha256(folder / INT8_FILE)
+    card.files_sha256[INT8_FILE] = file_sha256(folder / INT8_FILE)
     card.save(folder)
     return card
