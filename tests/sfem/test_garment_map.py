@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.ndimage import distance_transform_edt
 
-from service.sfem.garment import PLACE_INSET_CELLS, GarmentMap, garment_regions
+from service.sfem.garment import PLACE_INSET_CELLS, REACH_CELLS, GarmentMap, garment_regions
 
 
 def _map(mask: np.ndarray, scale: float = 0.5, pad=(0.0, 0.0), stride: int = 4) -> GarmentMap:
@@ -121,6 +121,54 @@ def test_a_map_taken_at_a_higher_threshold_keeps_only_the_surer_cloth():
     assert sure.contains(*loose.point_of(16, 16))
     with pytest.raises(ValueError, match="no probabilities"):
         _map(_square()).at(0.9)
+
+
+def test_reach_is_the_distance_in_cells_to_where_a_point_would_be_placed():
+    garment = _map(_square())
+    assert garment.reach(*garment.point_of(16, 16)) == 0.0  # deep on the cloth
+    assert garment.reach(*garment.point_of(8, 16)) == 1.0  # the edge: placed a cell in
+    assert garment.reach(*garment.point_of(16, 3)) == 6.0  # five cells left of the garment
+    assert garment.reachable(*garment.point_of(16, 3)) and REACH_CELLS == 6.0
+    assert not garment.reachable(*garment.point_of(16, 2))  # seven cells from the placed cell
+    empty = _map(np.zeros((16, 16), bool))
+    assert empty.reach(10.0, 12.0) == float("inf")
+    assert empty.reachable(10.0, 12.0)  # nothing to place on: nothing to judge by
+
+
+def _shirt_with_cables_at_its_corner() -> np.ndarray:
+    """A shirt the head is sure of, and a band of cables two cells wide from its top right
+    corner, which it takes for cloth as surely (the aRTF photos' light cables)."""
+    prob = np.full((48, 48), 0.01)
+    prob[20:44, 4:30] = 0.999  # the shirt
+    for i in range(14):  # the cables: up and to the right from the corner
+        prob[19 - i : 21 - i, 28 + i : 30 + i] = 0.995
+    return prob
+
+
+def test_seams_on_cables_joined_to_the_shirt_are_not_offered():
+    from service.api.routes.grasp import on_cloth, placement_maps
+
+    offered = _prob_map(_shirt_with_cables_at_its_corner(), 0.95)
+    sure = placement_maps(offered, 0.99)[0]
+    on_cables = offered.point_of(7, 41)  # the band's far end, on the sure map
+    on_outline = offered.point_of(20, 12)  # the shirt's top edge
+    assert sure.contains(*on_cables) and sure.contains(*on_outline)
+    assert sure.reach(*on_cables) > REACH_CELLS >= sure.reach(*on_outline)
+
+    def seg(x: float, y: float) -> dict:
+        return {"type": "dotted", "x1": x - 3, "y1": y, "x2": x + 3, "y2": y}
+
+    candidates = {
+        "segments": [seg(*on_cables), seg(*on_outline)],
+        "crossings": [
+            {"type": "shoulder", "x": on_cables[0], "y": on_cables[1]},
+            {"type": "shoulder", "x": on_outline[0], "y": on_outline[1]},
+        ],
+    }
+    kept = on_cloth(candidates, offered, sure)
+    assert kept["segments"] == [seg(*on_outline)]
+    assert [(c["x"], c["y"]) for c in kept["crossings"]] == [on_outline]
+    assert on_cloth(candidates, offered) == candidates  # the garment map alone keeps both
 
 
 def test_near_is_the_gate_two_cells_around_the_map():

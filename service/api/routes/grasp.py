@@ -178,7 +178,8 @@ def analyse_upload(
 ) -> tuple[str, int | None, str | None, np.ndarray, Any]:
     """The CPU part of an image request, in a worker thread: the image decoded, the form's
     fields checked (policy, seed, cell), and for a detector policy the candidates (those on
-    the garment map at ``grasp_garment_threshold``), the timing and the maps the points are
+    the garment map at ``grasp_garment_threshold`` and within reach of the cloth the points
+    are placed on: ``on_cloth``), the timing and the maps the points are
     placed on (``placement_maps``; None without a garment head); None in their place for a
     mask policy."""
     settings = request.app.state.settings
@@ -200,8 +201,8 @@ def analyse_upload(
     maps: tuple | None = None
     if garment is not None:
         offered = garment.at(settings.grasp_garment_threshold)
-        candidates = on_cloth(candidates, offered)
         maps = placement_maps(offered, settings.grasp_place_threshold)
+        candidates = on_cloth(candidates, offered, maps[0])
     return policy, seed, cell, image, (candidates, timing, maps)
 
 
@@ -219,16 +220,26 @@ def placement_maps(garment, threshold: float) -> tuple:
     return (sure, garment) if sure.mask.any() else (garment,)
 
 
-def on_cloth(candidates: dict, garment) -> dict:
+def on_cloth(candidates: dict, garment, placed_on=None) -> dict:
     """The candidates whose grasp point (a segment's midpoint, a crossing's centre, as
-    ``dmim.select.candidates_from`` takes them) lies on or next to the garment map."""
+    ``dmim.select.candidates_from`` takes them) lies on or next to the garment map and, given
+    the map the points are first placed on (``placed_on``, the first of ``placement_maps``),
+    within ``garment.REACH_CELLS`` of a cell where it places them (``GarmentMap.reachable``).
+    On the real photos a power strip's cables lying against a shirt's corner reach even the
+    sure threshold in a band joined to the shirt: the seams the detector finds on them are
+    ten cells and more from the cloth a point would be placed on, the shirt's own outline a
+    few."""
+
+    def kept(x: float, y: float) -> bool:
+        return garment.near(x, y) and (placed_on is None or placed_on.reachable(x, y))
+
     return {
         "segments": [
             s
             for s in candidates["segments"]
-            if garment.near((s["x1"] + s["x2"]) / 2, (s["y1"] + s["y2"]) / 2)
+            if kept((s["x1"] + s["x2"]) / 2, (s["y1"] + s["y2"]) / 2)
         ],
-        "crossings": [c for c in candidates["crossings"] if garment.near(c["x"], c["y"])],
+        "crossings": [c for c in candidates["crossings"] if kept(c["x"], c["y"])],
     }
 
 
