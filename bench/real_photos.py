@@ -11,7 +11,9 @@ service's own segmentation (``service.coverage``); the SIS photo has no box, so 
 mask. Each point's distance to the box and to the mask (0 inside) is printed too, and the
 summary also counts the pairs whose points lie within ``NEAR`` (2 % of the photo's longer
 side) of both: a crossing sits on the shirt's outline, where one pixel decides "on".
-Prints one line a photo and a summary; writes the sheet.
+Prints one line a photo and a summary; writes the sheet, each tile titled with the rule's
+verdict. The mask leaves out the light parts of a light shirt, so a pair the rule refuses
+is to be looked at on the tile before it is called off the shirt.
 
     .venv/bin/python bench/real_photos.py [--out docs/images/real-grasp-contact-sheet.png] [--json]
 """
@@ -217,7 +219,9 @@ def main() -> None:
             scale = 2.0 if max(image.shape[:2]) < 400 else 0.5
             text = path.stem.replace("artf-tshirt-", "aRTF ")
             verdict = (
-                "on shirt" if row["on_shirt"] else ("no pair" if answer is None else "OFF shirt")
+                "on shirt by the rule"
+                if row["on_shirt"]
+                else ("no pair" if answer is None else "off the rule's box or mask")
             )
             gate = (
                 gate_in_image(sle, image) if sle is not None and hasattr(sle, "analyse") else None
