@@ -29,7 +29,7 @@ GATE_MIN_PART = 0.2  # a region other than the largest is kept from this share o
 GATE_JOIN_CELLS = 3  # ...when it comes this close to it (grid cells, 12 input px)
 GATE_DILATION_CELLS = 2  # 8 px at stride 4: crossings lie on the outline, seams along it
 PLACE_INSET_CELLS = 2.0  # a placed point has cloth at least this far around it (grid cells)
-REACH_CELLS = 6.0  # a candidate lies at most this far from where a point can be placed (cells)
+REACH_CELLS = 8.0  # a candidate lies at most this far from where a point can be placed (cells)
 _EIGHT = np.ones((3, 3), dtype=bool)
 
 

@@ -127,9 +127,9 @@ def test_reach_is_the_distance_in_cells_to_where_a_point_would_be_placed():
     garment = _map(_square())
     assert garment.reach(*garment.point_of(16, 16)) == 0.0  # deep on the cloth
     assert garment.reach(*garment.point_of(8, 16)) == 1.0  # the edge: placed a cell in
-    assert garment.reach(*garment.point_of(16, 3)) == 6.0  # five cells left of the garment
-    assert garment.reachable(*garment.point_of(16, 3)) and REACH_CELLS == 6.0
-    assert not garment.reachable(*garment.point_of(16, 2))  # seven cells from the placed cell
+    assert garment.reach(*garment.point_of(16, 1)) == 8.0  # seven cells left of the garment
+    assert garment.reachable(*garment.point_of(16, 1)) and REACH_CELLS == 8.0
+    assert not garment.reachable(*garment.point_of(16, 0))  # nine cells from the placed cell
     empty = _map(np.zeros((16, 16), bool))
     assert empty.reach(10.0, 12.0) == float("inf")
     assert empty.reachable(10.0, 12.0)  # nothing to place on: nothing to judge by
