@@ -295,7 +295,8 @@ def run_quantize(args: argparse.Namespace) -> int:
     info = card.int8 or {}
     print(
         f"wrote {args.folder / str(card.int8_file)} ({len(images)} calibration images): "
-        f"max |Δ probability| {info.get('max_abs_prob_diff', float('nan')):.3g}, seam-line "
+        f"|Δ probability| at most {info.get('max_abs_prob_diff', float('nan')):.3g}, "
+        f"99.9th percentile {info.get('p999_abs_prob_diff', float('nan')):.3g}, seam-line "
         f"IoU against the float network {show(info.get('agreement_iou'))}"
     )
     return 0

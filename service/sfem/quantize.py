@@ -28,9 +28,14 @@ from service.sfem.inference import ModelLoadError, onnx_session, to_input
 
 INT8_FILE = "model-int8.onnx"
 INPUT_NAME = "images"
-# An 8-bit network whose probabilities leave the float network's by more than this is
-# refused: the calibration did not cover what the network sees.
-MAX_PROB_DIFF = 0.5
+# An 8-bit network is refused when, on any output, a thousandth of the cells or more leave
+# the float network's probabilities by more than this: the calibration did not cover what
+# the network sees. The largest difference alone is the wrong test: a handful of cells on
+# a seam's edge, a few among millions, cross 0.5 in a network whose decoding agrees with the
+# float one's as well as any (six of 2.6 million seam cells in one such network, its 99.9th
+# percentile 0.13, the same as the network before it, whose largest difference was 0.48).
+MAX_PROB_DIFF = 0.25
+PROB_DIFF_QUANTILE = 99.9
 
 
 class QuantizationError(RuntimeError):
@@ -71,17 +76,19 @@ def _outputs(session_and_name, x: np.ndarray) -> list[np.ndarray]:
 
 
 def compare(card: DenseModelCard, float_file: Path, int8_file: Path, inputs: list[np.ndarray]):
-    """(largest |Δ probability| over all outputs, mean seam-line IoU of the two decodings or
-    None without a seam head) of the 8-bit network against the float one."""
+    """(largest |Δ probability| over all outputs, the largest over the outputs of its
+    ``PROB_DIFF_QUANTILE``th percentile, mean seam-line IoU of the two decodings or None
+    without a seam head) of the 8-bit network against the float one."""
     ref = onnx_session(float_file, 2)
     got = onnx_session(int8_file, 2)
     decoding = Decoding.of(card)
-    worst, ious = 0.0, []
+    diffs: dict[int, list[np.ndarray]] = {}
+    ious = []
     for x in inputs:
         a, b = _outputs(ref, x), _outputs(got, x)
-        for u, v in zip(a, b, strict=True):
+        for i, (u, v) in enumerate(zip(a, b, strict=True)):
             if u.size:
-                worst = max(worst, float(np.abs(sigmoid(u) - sigmoid(v)).max()))
+                diffs.setdefault(i, []).append(np.abs(sigmoid(u) - sigmoid(v)).ravel())
         if card.config.seam_types:
             garment = a[2][0] if len(a) > 2 else None
             garment_q = b[2][0] if len(b) > 2 else None
@@ -92,7 +99,10 @@ def compare(card: DenseModelCard, float_file: Path, int8_file: Path, inputs: lis
             )
             if iou is not None:
                 ious.append(iou)
-    return worst, (float(np.mean(ious)) if ious else None)
+    flat = [np.concatenate(d) for d in diffs.values()]
+    worst = max((float(d.max()) for d in flat), default=0.0)
+    quantile = max((float(np.percentile(d, PROB_DIFF_QUANTILE)) for d in flat), default=0.0)
+    return worst, quantile, (float(np.mean(ious)) if ious else None)
 
 
 def quantize_folder(
@@ -152,13 +162,14 @@ def quantize_folder(
             nodes_to_exclude=exclude,
         )
         try:
-            worst, agreement = compare(card, float_file, out, inputs)
+            worst, quantile, agreement = compare(card, float_file, out, inputs)
         except ModelLoadError as exc:
             raise QuantizationError(f"the 8-bit network does not load: {exc}") from exc
-        if not worst <= MAX_PROB_DIFF:
+        if not quantile <= MAX_PROB_DIFF:
             raise QuantizationError(
-                f"the 8-bit network's probabilities differ from the float one's by {worst:.3g} "
-                f"(> {MAX_PROB_DIFF}) on its own calibration images"
+                f"the 8-bit network's probabilities differ from the float one's by {quantile:.3g} "
+                f"or more on a thousandth of an output's cells (> {MAX_PROB_DIFF}) on its own "
+                "calibration images"
             )
         atomic_write_bytes(folder / INT8_FILE, out.read_bytes())
     card.int8_file = INT8_FILE
@@ -171,6 +182,7 @@ def quantize_folder(
         "calibration_images": len(images),
         "calibrated_on": "seam-maps drawn by the SLE" if card.task == "scd2" else "images",
         "max_abs_prob_diff": worst,
+        "p999_abs_prob_diff": quantile,
         "agreement_iou": agreement,
         "float_sha256": file_sha256(float_file),
     }

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import shutil
 import sys
 from pathlib import Path
@@ -19,7 +20,7 @@ from service.sfem.dense import DenseConfig, DenseModelCard, DenseSeamNet
 from service.sfem.dense_infer import DenseDetector, load_detector
 from service.sfem.dense_train import export_folder
 from service.sfem.inference import ModelLoadError, SeamPipeline
-from service.sfem.quantize import INT8_FILE, QuantizationError, quantize_folder
+from service.sfem.quantize import INT8_FILE, MAX_PROB_DIFF, QuantizationError, quantize_folder
 from service.sfem.vocabulary import CROSSING_TYPES, SEAM_TYPES
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -73,7 +74,8 @@ def test_quantize_writes_the_int8_network_and_records_it_in_the_card(tmp_path, c
     assert card.int8["calibration_images"] == 4
     assert card.int8["calibration_data"] == str(calib)
     assert card.int8["float_sha256"] == card.files_sha256["model.onnx"]
-    assert 0 <= card.int8["max_abs_prob_diff"] <= 0.5
+    assert 0 <= card.int8["p999_abs_prob_diff"] <= card.int8["max_abs_prob_diff"]
+    assert card.int8["p999_abs_prob_diff"] <= MAX_PROB_DIFF
     # the int8 file is smaller than the float one (8-bit weights)
     assert (folder / INT8_FILE).stat().st_size < (folder / "model.onnx").stat().st_size
 
@@ -187,3 +189,17 @@ def test_the_heads_last_convolutions_stay_in_float(tmp_path, calib):
     every = make_folder(tmp_path / "every")
     quantize_folder(every, images_of(calib)[:2], str(calib), keep_outputs_float=False)
     assert producers(every) == {"DequantizeLinear"}  # quantized, then dequantized
+
+
+def test_an_int8_network_that_leaves_the_float_one_is_refused_and_nothing_is_written(
+    tmp_path, calib, monkeypatch
+):
+    import service.sfem.quantize as quantize
+
+    folder = make_folder(tmp_path / "sle")
+    before = json.loads((folder / "card.json").read_text())
+    monkeypatch.setattr(quantize, "MAX_PROB_DIFF", 0.0)  # any difference at all is too much
+    with pytest.raises(QuantizationError, match="thousandth of an output's cells"):
+        quantize_folder(folder, images_of(calib), str(calib))
+    assert not (folder / INT8_FILE).exists()
+    assert json.loads((folder / "card.json").read_text()) == before
