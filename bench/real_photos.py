@@ -16,6 +16,7 @@ verdict. The mask leaves out the light parts of a light shirt, so a pair the rul
 is to be looked at on the tile before it is called off the shirt.
 
     .venv/bin/python bench/real_photos.py [--out docs/images/real-grasp-contact-sheet.png] [--json]
+        [--reach CELLS]
 """
 
 from __future__ import annotations
@@ -151,7 +152,17 @@ def main() -> None:
     parser.add_argument(
         "--scd2", type=Path, default=None, help="an SCD2 model folder (default: the shipped one)"
     )
+    parser.add_argument(
+        "--reach",
+        type=float,
+        default=None,
+        help="the rule of reach in grid cells (default: the service's, garment.REACH_CELLS)",
+    )
     args = parser.parse_args()
+    if args.reach is not None:
+        import service.sfem.garment
+
+        service.sfem.garment.REACH_CELLS = args.reach
     for name in ("SIS_SLE_MODEL", "SIS_SCD1_MODEL", "SIS_SCD2_MODEL"):
         os.environ.pop(name, None)  # the shipped defaults, unless a folder is given
     if args.sle is not None:
