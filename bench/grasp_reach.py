@@ -1,7 +1,7 @@
 """How far the grasp candidates lie from the cloth a point can be placed on, and what the
-rule of reach (``service.sfem.garment.REACH_CELLS``) drops.
+rule of reach (``SIS_GRASP_REACH_CELLS``, ``settings.grasp_reach_cells``) drops.
 
-``/v1/grasp`` offers DMIM only the candidates within ``REACH_CELLS`` grid cells of a cell
+``/v1/grasp`` offers DMIM only the candidates within ``grasp_reach_cells`` grid cells of a cell
 ``GarmentMap.place`` puts points on (docs/perception.md, *Real photographs*). For each image
 this posts ``/v1/grasp`` with the shipped models once per reach in ``--reach`` (and once
 without the rule), records each candidate's reach (the candidates on or next to the garment
@@ -54,37 +54,35 @@ def main() -> None:
     from fastapi.testclient import TestClient
 
     import service.api.routes.grasp as grasp
-    import service.sfem.garment as garment
     from service.api.app import create_app
     from service.settings import Settings
 
-    served = garment.REACH_CELLS
+    served = Settings().grasp_reach_cells
     on_cloth = grasp.on_cloth
     seen: list[tuple[str, float, float | None]] = []  # (kind, reach, px off the true mask)
-    state: dict = {"rule": True, "record": False, "off_mask": None}
+    state: dict = {"record": False, "off_mask": None}
 
-    def recording(candidates, offered, placed_on=None):
+    def off_mask(x: float, y: float) -> float | None:
+        off = state["off_mask"]
+        if off is None:
+            return None
+        h, w = off.shape
+        return float(off[min(h - 1, max(0, round(y))), min(w - 1, max(0, round(x)))])
+
+    def recording(candidates, offered, placed_on=None, reach=float("inf")):
+        """``grasp.on_cloth``, noting each candidate's reach on the last run."""
         if state["record"] and placed_on is not None:
             points = [
                 ("segment", (s["x1"] + s["x2"]) / 2, (s["y1"] + s["y2"]) / 2)
                 for s in candidates["segments"]
             ]
             points += [("crossing", c["x"], c["y"]) for c in candidates["crossings"]]
-            for kind, x, y in points:
-                if offered.near(x, y):
-                    off = state["off_mask"]
-                    px = (
-                        None
-                        if off is None
-                        else float(
-                            off[
-                                min(off.shape[0] - 1, max(0, round(y))),
-                                min(off.shape[1] - 1, max(0, round(x))),
-                            ]
-                        )
-                    )
-                    seen.append((kind, placed_on.reach(x, y), px))
-        return on_cloth(candidates, offered, placed_on if state["rule"] else None)
+            seen.extend(
+                (kind, placed_on.reach(x, y), off_mask(x, y))
+                for kind, x, y in points
+                if offered.near(x, y)
+            )
+        return on_cloth(candidates, offered, placed_on, reach)
 
     grasp.on_cloth = recording
     items = images(args.data)
@@ -93,19 +91,18 @@ def main() -> None:
         tempfile.TemporaryDirectory() as tmp,
         TestClient(create_app(Settings(data_dir=Path(tmp)))) as client,
     ):
-        runs = [("none", None), *((f"{r:g}", r) for r in args.reach)]
+        settings = client.app.state.settings  # read by /v1/grasp at each request
+        runs = [("none", float("inf")), *((f"{r:g}", r) for r in args.reach)]
         for name, reach in runs:
-            state["rule"] = reach is not None
-            garment.REACH_CELLS = served if reach is None else reach
+            client.app.state.settings = settings.model_copy(update={"grasp_reach_cells": reach})
             state["record"] = name == runs[-1][0]
             for path, mask_path in items:
+                state["off_mask"] = None
                 if state["record"] and mask_path is not None:
                     mask = np.asarray(Image.open(mask_path).convert("L")) > 0
                     state["off_mask"] = cv2.distanceTransform(
                         (~mask).astype(np.uint8), cv2.DIST_L2, 3
                     )
-                else:
-                    state["off_mask"] = None
                 r = client.post(
                     "/v1/grasp", files={"image": (path.name, path.read_bytes(), "image/png")}
                 )
@@ -114,7 +111,6 @@ def main() -> None:
                     (a["csst"], a["left"], a["right"]) if r.status_code == 200 else r.status_code
                 )
                 pairs.setdefault(name, []).append(answer)
-    garment.REACH_CELLS = served
     grasp.on_cloth = on_cloth
 
     print(f"{len(items)} images of {args.data or 'tests/data/real'}; served reach {served:g} cells")

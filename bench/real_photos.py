@@ -156,13 +156,9 @@ def main() -> None:
         "--reach",
         type=float,
         default=None,
-        help="the rule of reach in grid cells (default: the service's, garment.REACH_CELLS)",
+        help="the rule of reach in grid cells (default: the service's, SIS_GRASP_REACH_CELLS)",
     )
     args = parser.parse_args()
-    if args.reach is not None:
-        import service.sfem.garment
-
-        service.sfem.garment.REACH_CELLS = args.reach
     for name in ("SIS_SLE_MODEL", "SIS_SCD1_MODEL", "SIS_SCD2_MODEL"):
         os.environ.pop(name, None)  # the shipped defaults, unless a folder is given
     if args.sle is not None:
@@ -180,11 +176,12 @@ def main() -> None:
     boxes = json.loads((DATA / "artf-boxes.json").read_text())["boxes"]
     results, tiles = [], []
     shipped = Settings()
+    reach = {} if args.reach is None else {"grasp_reach_cells": args.reach}
     sle_path = shipped.model_path(shipped.sle_model)
     sle = load_detector(sle_path) if sle_path is not None else None
     with (
         tempfile.TemporaryDirectory() as tmp,
-        TestClient(create_app(Settings(data_dir=Path(tmp)))) as client,
+        TestClient(create_app(Settings(data_dir=Path(tmp), **reach))) as client,
     ):
         ready = client.get("/readyz").json()
         for path in photos():

@@ -93,6 +93,13 @@ class Settings(BaseSettings):
         description="Garment probability a grasp candidate needs (the SLE's garment head): "
         "/v1/grasp chooses among the candidates on or next to such cloth",
     )
+    grasp_reach_cells: float = Field(
+        8.0,
+        gt=0,
+        description="How far, in grid cells of the garment map, a grasp candidate may lie from "
+        "a cell where /v1/grasp can place a point (sure cloth all around it): seams found on "
+        "clutter joined to the garment (a power strip's cables) lie farther",
+    )
     grasp_place_threshold: float = Field(
         0.99,
         gt=0,

@@ -10,8 +10,8 @@ on the table next to its edge: :meth:`GarmentMap.place` moves a chosen grasp poi
 lies off the garment, or within one cell of its edge, to the nearest grid cell with at
 least ``PLACE_INSET_CELLS`` of garment around it. The distance moved is reported with the
 pair (``/v1/grasp``'s ``moved_px``), so a client can tell a detection used as it was from
-one that had to be moved. A candidate must lie within ``REACH_CELLS`` of such a cell to be
-offered at all (:meth:`GarmentMap.reachable`): a seam found on clutter that the head takes
+one that had to be moved. A candidate must lie within a reach of such a cell to be offered
+at all (:meth:`GarmentMap.reach`, ``settings.grasp_reach_cells``): a seam found on clutter that the head takes
 for cloth in a thin band (the cables of a power strip lying against a shirt) is that far
 from any cell a gripper could close on, while the shirt's own outline, where most crossings
 and many seams lie, is a few cells from one.
@@ -29,7 +29,6 @@ GATE_MIN_PART = 0.2  # a region other than the largest is kept from this share o
 GATE_JOIN_CELLS = 3  # ...when it comes this close to it (grid cells, 12 input px)
 GATE_DILATION_CELLS = 2  # 8 px at stride 4: crossings lie on the outline, seams along it
 PLACE_INSET_CELLS = 2.0  # a placed point has cloth at least this far around it (grid cells)
-REACH_CELLS = 8.0  # a candidate lies at most this far from where a point can be placed (cells)
 _EIGHT = np.ones((3, 3), dtype=bool)
 
 
@@ -132,10 +131,10 @@ class GarmentMap:
         row, col = self.cell_of(x, y)
         return float(np.hypot(rows[row, col] - row, cols[row, col] - col))
 
-    def reachable(self, x: float, y: float) -> bool:
-        """Whether (x, y) lies within ``REACH_CELLS`` of a cell ``place`` puts points on;
-        always on a map with none (which places nothing: ``place`` leaves points alone)."""
-        return self._targets is None or self.reach(x, y) <= REACH_CELLS
+    def reachable(self, x: float, y: float, cells: float) -> bool:
+        """Whether (x, y) lies within ``cells`` of a cell ``place`` puts points on; always on
+        a map with none (which places nothing: ``place`` leaves points alone)."""
+        return self._targets is None or self.reach(x, y) <= cells
 
     def place(self, x: float, y: float) -> tuple[float, float, float]:
         """(x', y', moved): the point itself when it has cloth around it, else the centre of

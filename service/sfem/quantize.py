@@ -5,10 +5,12 @@ quantization (QDQ, weights int8 per output channel, activations uint8), its acti
 ranges calibrated on images of the training kind; the convolutions that write the outputs
 stay in float, so the logits the service thresholds (the garment map at 0.99) keep their
 resolution. An SLE+SCD1 folder is calibrated on the camera images; an SCD2 folder on the
-seam-maps an SLE draws on them, which is what SCD2 is served. The 8-bit network is checked against the float one on the same images: the
-largest difference of any output probability, and the seam-line IoU of the two decodings
-(``agreement_iou``), are recorded in the card's ``int8`` entry with the calibration data,
-and the file's hash joins ``files_sha256``. The service serves the 8-bit file when the card
+seam-maps an SLE draws on them, which is what SCD2 is served. The 8-bit network is checked
+against the float one on the same images and refused when a thousandth of an output's cells
+move by more than ``MAX_PROB_DIFF``: the largest difference of any output probability, its
+99.9th percentile and the seam-line IoU of the two decodings (``agreement_iou``) are
+recorded in the card's ``int8`` entry with the calibration data, and the file's hash joins
+``files_sha256``. The service serves the 8-bit file when the card
 names one and ``settings.sfem_precision`` is ``int8`` (the default).
 """
 

@@ -4,7 +4,10 @@ import numpy as np
 import pytest
 from scipy.ndimage import distance_transform_edt
 
-from service.sfem.garment import PLACE_INSET_CELLS, REACH_CELLS, GarmentMap, garment_regions
+from service.settings import Settings
+from service.sfem.garment import PLACE_INSET_CELLS, GarmentMap, garment_regions
+
+REACH_CELLS = Settings.model_fields["grasp_reach_cells"].default  # the served reach
 
 
 def _map(mask: np.ndarray, scale: float = 0.5, pad=(0.0, 0.0), stride: int = 4) -> GarmentMap:
@@ -128,11 +131,13 @@ def test_reach_is_the_distance_in_cells_to_where_a_point_would_be_placed():
     assert garment.reach(*garment.point_of(16, 16)) == 0.0  # deep on the cloth
     assert garment.reach(*garment.point_of(8, 16)) == 1.0  # the edge: placed a cell in
     assert garment.reach(*garment.point_of(16, 1)) == 8.0  # seven cells left of the garment
-    assert garment.reachable(*garment.point_of(16, 1)) and REACH_CELLS == 8.0
-    assert not garment.reachable(*garment.point_of(16, 0))  # nine cells from the placed cell
+    assert garment.reachable(*garment.point_of(16, 1), REACH_CELLS) and REACH_CELLS == 8.0
+    assert not garment.reachable(
+        *garment.point_of(16, 0), REACH_CELLS
+    )  # nine cells from the placed cell
     empty = _map(np.zeros((16, 16), bool))
     assert empty.reach(10.0, 12.0) == float("inf")
-    assert empty.reachable(10.0, 12.0)  # nothing to place on: nothing to judge by
+    assert empty.reachable(10.0, 12.0, REACH_CELLS)  # nothing to place on: nothing to judge by
 
 
 def _shirt_with_cables_at_its_corner() -> np.ndarray:
@@ -165,7 +170,7 @@ def test_seams_on_cables_joined_to_the_shirt_are_not_offered():
             {"type": "shoulder", "x": on_outline[0], "y": on_outline[1]},
         ],
     }
-    kept = on_cloth(candidates, offered, sure)
+    kept = on_cloth(candidates, offered, sure, REACH_CELLS)
     assert kept["segments"] == [seg(*on_outline)]
     assert [(c["x"], c["y"]) for c in kept["crossings"]] == [on_outline]
     assert on_cloth(candidates, offered) == candidates  # the garment map alone keeps both
@@ -292,6 +297,15 @@ def test_placing_falls_back_to_the_offered_map_when_the_sure_one_brings_the_pair
         assert offered.contains(point.x, point.y)
         assert not maps[0].contains(point.x, point.y)
     assert a.x < b.x
+
+
+@pytest.mark.parametrize("value", [0.0, -2.0])
+def test_a_reach_that_is_not_positive_is_refused(value, tmp_path):
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="grasp_reach_cells"):
+        Settings(data_dir=tmp_path, grasp_reach_cells=value)
+    assert Settings(data_dir=tmp_path, grasp_reach_cells=5).grasp_reach_cells == 5.0
 
 
 def test_a_place_threshold_under_the_candidates_threshold_is_refused(tmp_path):

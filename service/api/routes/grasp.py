@@ -202,7 +202,7 @@ def analyse_upload(
     if garment is not None:
         offered = garment.at(settings.grasp_garment_threshold)
         maps = placement_maps(offered, settings.grasp_place_threshold)
-        candidates = on_cloth(candidates, offered, maps[0])
+        candidates = on_cloth(candidates, offered, maps[0], settings.grasp_reach_cells)
     return policy, seed, cell, image, (candidates, timing, maps)
 
 
@@ -220,18 +220,19 @@ def placement_maps(garment, threshold: float) -> tuple:
     return (sure, garment) if sure.mask.any() else (garment,)
 
 
-def on_cloth(candidates: dict, garment, placed_on=None) -> dict:
+def on_cloth(candidates: dict, garment, placed_on=None, reach: float = float("inf")) -> dict:
     """The candidates whose grasp point (a segment's midpoint, a crossing's centre, as
     ``dmim.select.candidates_from`` takes them) lies on or next to the garment map and, given
     the map the points are first placed on (``placed_on``, the first of ``placement_maps``),
-    within ``garment.REACH_CELLS`` of a cell where it places them (``GarmentMap.reachable``).
+    within ``reach`` cells of a cell where it places them (``GarmentMap.reachable``;
+    ``settings.grasp_reach_cells``).
     On the real photos a power strip's cables lying against a shirt's corner reach even the
     sure threshold in a band joined to the shirt: the seams the detector finds on them are
     ten cells and more from the cloth a point would be placed on, the shirt's own outline a
     few."""
 
     def kept(x: float, y: float) -> bool:
-        return garment.near(x, y) and (placed_on is None or placed_on.reachable(x, y))
+        return garment.near(x, y) and (placed_on is None or placed_on.reachable(x, y, reach))
 
     return {
         "segments": [
