@@ -14,27 +14,35 @@ per-step statistics and comparisons, and never change U: their outcomes say how 
 the baseline is, not how good a CSST is for the policy that selects from U.
 
 Human demonstrations teach the matrix whatever their ``policy`` label says.
+
+The names and their sets are the contract's (``sis_contract.policies``), imported here
+for the DMIM code; this module holds the rules that read them.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
 
-DMIM_POLICIES: frozenset[str] = frozenset({"sis", "sis-init", "sis-no-seams", "sis-ucb"})
-MASK_POLICIES: tuple[str, ...] = ("mask-random", "mask-farthest")
-"""The baselines that choose on the garment mask (no seams, so their steps carry no CSST)."""
-BASELINE_POLICIES: frozenset[str] = frozenset({"random", *MASK_POLICIES})
-SERVED_POLICIES: tuple[str, ...] = (
-    "sis",
-    "sis-init",
-    "sis-no-seams",
-    "sis-ucb",
-    "random",
-    "mask-random",
-    "mask-farthest",
+from sis_contract.policies import (
+    BASELINE_POLICIES,
+    DMIM_POLICIES,
+    GT_SEAMS_SUFFIX,
+    MASK_POLICIES,
+    SERVED_POLICIES,
 )
-"""The policies ``POST /v1/grasp`` serves, in the order its error message lists them."""
-GT_SEAMS_SUFFIX = "+gt-seams"
+
+__all__ = [
+    "BASELINE_POLICIES",
+    "DMIM_POLICIES",
+    "GT_SEAMS_SUFFIX",
+    "MASK_POLICIES",
+    "SERVED_POLICIES",
+    "NotADmimPolicy",
+    "check_dmim_policies",
+    "matrix_sources",
+    "teaches_matrix",
+    "uses_seam_lines",
+]
 
 
 def matrix_sources(policy: str) -> list[str] | None:

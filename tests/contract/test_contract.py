@@ -13,16 +13,6 @@ from sis_contract import api, files, geometry, policies
 from sis_contract.dataset import DatasetError, ImageLabels, read_labels
 
 
-def test_the_services_policy_sets_are_the_contracts():
-    from service.dmim import policies as dmim_policies
-
-    assert dmim_policies.DMIM_POLICIES == policies.DMIM_POLICIES
-    assert dmim_policies.BASELINE_POLICIES == policies.BASELINE_POLICIES
-    assert tuple(dmim_policies.MASK_POLICIES) == policies.MASK_POLICIES
-    assert tuple(dmim_policies.SERVED_POLICIES) == policies.SERVED_POLICIES
-    assert dmim_policies.GT_SEAMS_SUFFIX == policies.GT_SEAMS_SUFFIX
-
-
 def test_the_simulator_and_the_service_simplify_seams_with_the_same_function():
     from robot_client.sim import labels
     from service.sfem import geometry as sfem_geometry
