@@ -245,7 +245,7 @@ def ucb_ranked(
     """
     scored = {e.csst: e for e in matrix if e.trials > 0}
     total = sum(scored[k].trials for k in present if k in scored)
-    rows = []
+    rows: list[tuple[Csst, float, float | None, int]] = []
     for csst in present:
         entry = scored.get(csst)
         if entry is None:
