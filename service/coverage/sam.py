@@ -72,10 +72,15 @@ class SamSegmenter:
 Segmenter = Callable[[np.ndarray, np.ndarray | None], np.ndarray]
 
 
+def _weight_free(image: np.ndarray, background: np.ndarray | None = None) -> np.ndarray:
+    """The weight-free segmentation with its default parameters."""
+    return segment_garment(image, background)
+
+
 def make_segmenter(segmentation: str, checkpoint: Path | None, model_type: str) -> Segmenter:
     """The segmenter the settings select: ``"auto"`` (weight-free) or ``"sam"``."""
     if segmentation == "auto":
-        return lambda image, background=None: segment_garment(image, background)
+        return _weight_free
     if segmentation == "sam":
         return SamSegmenter(checkpoint, model_type)
     raise SamUnavailableError(f"segmentation must be 'auto' or 'sam', got {segmentation!r}")

@@ -452,7 +452,7 @@ def _working_image(image: np.ndarray, params: SegmentationParams) -> tuple[np.nd
     if scale < 1.0:
         size = (max(1, round(width * scale)), max(1, round(height * scale)))
         image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
-    rgb = image.astype(np.float32) / 255.0
+    rgb: np.ndarray = image.astype(np.float32) / 255.0
     if params.blur_sigma > 0:
         rgb = cv2.GaussianBlur(rgb, (0, 0), params.blur_sigma)
     return image, cv2.cvtColor(rgb, cv2.COLOR_RGB2Lab)
@@ -495,8 +495,9 @@ def _refine_grabcut(
     models = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
     cv2.setRNGSeed(0)  # GrabCut's k-means start: the same image gives the same mask
     image = np.ascontiguousarray(shrink(rgb, cv2.INTER_AREA)[..., ::-1])
-    cv2.grabCut(image, trimap, None, *models, params.grabcut_iterations, cv2.GC_INIT_WITH_MASK)
-    refined = np.isin(trimap, (cv2.GC_FGD, cv2.GC_PR_FGD)).astype(np.float32)
+    no_rect = (0, 0, 0, 0)  # what OpenCV makes of None; GC_INIT_WITH_MASK does not read it
+    cv2.grabCut(image, trimap, no_rect, *models, params.grabcut_iterations, cv2.GC_INIT_WITH_MASK)
+    refined: np.ndarray = np.isin(trimap, (cv2.GC_FGD, cv2.GC_PR_FGD)).astype(np.float32)
     if scale < 1.0:
         refined = cv2.resize(refined, (width, height), interpolation=cv2.INTER_LINEAR)
     refined = (refined > 0.5).astype(np.uint8)
@@ -531,7 +532,7 @@ def _clean(candidates: np.ndarray, lab: np.ndarray, params: SegmentationParams) 
     marker watershed on the colour image then splits them: one marker is the thickest
     part of the candidates near the image centre, the other the frame and the table.
     """
-    m = candidates.astype(np.uint8)
+    m: np.ndarray = candidates.astype(np.uint8)
     if params.open_radius > 0:
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(params.open_radius))
     if params.close_radius > 0:
