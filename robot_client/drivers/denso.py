@@ -23,6 +23,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Sequence
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -131,15 +132,18 @@ class _ControllerSession:
         self.controller: int | None = None
         self._service_started = False
 
-    def open(self) -> None:
+    def open(self) -> int:
+        """Connect, start the service and connect the controller; its handle."""
         self.client.connect()
         try:
             self.client.service_start("")
             self._service_started = True
-            self.controller = self.client.controller_connect("", self.provider, self.machine, "")
+            controller = self.client.controller_connect("", self.provider, self.machine, "")
         except BcapException:
             self.close_quietly(())
             raise
+        self.controller = controller
+        return controller
 
     def close(self, steps: Sequence[tuple[bool, Callable[[], Any]]]) -> None:
         """Run the ``(needed, step)`` releases, then disconnect and stop the service.
@@ -151,13 +155,12 @@ class _ControllerSession:
             self.controller, self._service_started = None, False
             return
         controller = self.controller
-        steps = [
-            *steps,
-            (controller is not None, lambda: self.client.controller_disconnect(controller)),
-            (self._service_started, self.client.service_stop),
-        ]
+        pending = [*steps]
+        if controller is not None:
+            pending.append((True, lambda: self.client.controller_disconnect(controller)))
+        pending.append((self._service_started, self.client.service_stop))
         first_error: BcapException | None = None
-        for needed, step in steps:
+        for needed, step in pending:
             if not needed or not self.client.connected:
                 continue
             try:
@@ -235,12 +238,12 @@ class DensoArm:
         cfg, client = self.config, self.client
         self._open_halt_session()
         try:
-            self._session.open()
+            controller = self._session.open()
         except BcapException:
             self._halt_session.close_quietly(self._halt_release_steps())
             raise
         try:
-            self._robot = client.controller_get_robot(self._session.controller, cfg.robot_name, "")
+            self._robot = client.controller_get_robot(controller, cfg.robot_name, "")
             client.robot_execute(self._robot, "TakeArm", TAKEARM_PARAM)
             self._taken = True
             if cfg.tool != 0:
@@ -259,10 +262,10 @@ class DensoArm:
 
     def _open_halt_session(self) -> None:
         session = self._halt_session
-        session.open()
+        controller = session.open()
         try:
             self._halt_robot = session.client.controller_get_robot(
-                session.controller, self.config.robot_name, ""
+                controller, self.config.robot_name, ""
             )
         except BcapException:
             session.close_quietly(())
@@ -271,16 +274,23 @@ class DensoArm:
     def _halt_release_steps(self) -> list[tuple[bool, Callable[[], Any]]]:
         robot, client = self._halt_robot, self._halt_session.client
         self._halt_robot = None
-        return [(robot is not None, lambda: client.robot_release(robot))]
+        if robot is None:
+            return []
+        return [(True, lambda: client.robot_release(robot))]
 
     def _release_steps(self) -> list[tuple[bool, Callable[[], Any]]]:
         robot, client = self._robot, self.client
-        steps = [
-            (self._in_slave_mode, lambda: client.robot_execute(robot, "slvChangeMode", SLAVE_OFF)),
-            (self._motor_on, lambda: client.robot_execute(robot, "Motor", [0, 0])),
-            (self._taken, lambda: client.robot_execute(robot, "GiveArm", None)),
-            (robot is not None, lambda: client.robot_release(robot)),
-        ]
+        steps: list[tuple[bool, Callable[[], Any]]] = []
+        if robot is not None:  # the mode, motor and arm flags are only set with a robot
+            steps = [
+                (
+                    self._in_slave_mode,
+                    lambda: client.robot_execute(robot, "slvChangeMode", SLAVE_OFF),
+                ),
+                (self._motor_on, lambda: client.robot_execute(robot, "Motor", [0, 0])),
+                (self._taken, lambda: client.robot_execute(robot, "GiveArm", None)),
+                (True, lambda: client.robot_release(robot)),
+            ]
         self._robot, self._taken, self._motor_on, self._in_slave_mode = None, False, False, False
         return steps
 
@@ -475,24 +485,21 @@ class DensoHandGripper:
         if self._variables:
             return
         cfg = self.config
-        self._session.open()
+        controller = self._session.open()
         names = [cfg.close_variable, cfg.holding_variable]
         if cfg.open_variable is not None:
             names.append(cfg.open_variable)
         try:
             for name in names:
-                self._variables[name] = self.client.controller_get_variable(
-                    self._session.controller, name, ""
-                )
+                self._variables[name] = self.client.controller_get_variable(controller, name, "")
         except BcapException:
             self._session.close_quietly(self._release_steps())
             raise
 
     def _release_steps(self) -> list[tuple[bool, Callable[[], Any]]]:
         client = self.client
-        steps = [
-            (True, lambda handle=handle: client.variable_release(handle))
-            for handle in self._variables.values()
+        steps: list[tuple[bool, Callable[[], Any]]] = [
+            (True, partial(client.variable_release, handle)) for handle in self._variables.values()
         ]
         self._variables = {}
         return steps
@@ -549,15 +556,19 @@ def read_joints(
     """The arm's joints in degrees, without taking the arm: ServiceStart, Controller_Connect,
     Controller_GetRobot, Robot_Execute("CurJnt"), then Robot_Release, disconnect, ServiceStop."""
     session = _ControllerSession(host, port, timeout_s, PROVIDER, "localhost")
-    session.open()
-    robot: int | None = None
+    controller = session.open()
     try:
-        robot = session.client.controller_get_robot(session.controller, robot_name, "")
+        robot = session.client.controller_get_robot(controller, robot_name, "")
+    except BcapException:
+        session.close_quietly(())
+        raise
+    release = [(True, lambda: session.client.robot_release(robot))]
+    try:
         joints = session.client.robot_execute(robot, "CurJnt")
     except BcapException:
-        session.close_quietly([(robot is not None, lambda: session.client.robot_release(robot))])
+        session.close_quietly(release)
         raise
-    session.close([(True, lambda: session.client.robot_release(robot))])
+    session.close(release)
     if not isinstance(joints, list) or not all(isinstance(j, int | float) for j in joints):
         raise BcapException(f"CurJnt answered {joints!r}, not a list of angles")
     return [float(j) for j in joints]

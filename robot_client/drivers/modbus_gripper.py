@@ -31,6 +31,7 @@ from pymodbus.client import ModbusSerialClient, ModbusTcpClient
 from pymodbus.constants import ExcCodes
 from pymodbus.exceptions import ModbusException
 from pymodbus.framer import FramerType
+from pymodbus.pdu import ModbusPDU
 
 from robot_client.drivers.gripper_maps import (
     GripperMap,
@@ -61,7 +62,7 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-_T = TypeVar("_T")
+_T = TypeVar("_T", bound=ModbusPDU)
 
 
 class GripperError(RuntimeError):

@@ -46,6 +46,12 @@ _TORQUE = {
 }  # fmt: skip
 
 
+def _as_counts(values: Iterable[float]) -> tuple[int, int, int, int, int, int]:
+    """Fx Fy Fz Tx Ty Tz rounded to counts."""
+    fx, fy, fz, tx, ty, tz = (round(value) for value in values)
+    return fx, fy, fz, tx, ty, tz
+
+
 class FakeRdtSensor:
     """An RDT peer in its own thread; use as a context manager or start()/close().
 
@@ -272,7 +278,7 @@ class FakeRdtSensor:
         cpf = self.counts_per_force / _FORCE.get(self.force_unit, 1.0)  # counts per N
         cpt = self.counts_per_torque / _TORQUE.get(self.torque_unit, 1.0)  # counts per N·m
         raw = (w.fx * cpf, w.fy * cpf, w.fz * cpf, w.tx * cpt, w.ty * cpt, w.tz * cpt)
-        return tuple(round(value) for value in raw)
+        return _as_counts(raw)
 
     def _handle_request(self, data: bytes, client: tuple[str, int]) -> None:
         try:
@@ -302,7 +308,7 @@ class FakeRdtSensor:
             if not self._streaming or self._halted:
                 return []
             self._rdt_sequence = (self._rdt_sequence + 1) % (1 << 32)
-            counts = tuple(c - b for c, b in zip(self._counts(), self._bias, strict=True))
+            counts = _as_counts(c - b for c, b in zip(self._counts(), self._bias, strict=True))
             record = RdtRecord(self._rdt_sequence, self._ft_sequence, self._status, counts)
             if self._remaining:
                 self._remaining -= 1
@@ -329,8 +335,11 @@ class FakeRdtSensor:
             # After a long stall (a busy CPU), resume the rate instead of bursting to catch up.
             next_tick = max(next_tick + self.period_s, time.monotonic() - self.period_s)
             with self._lock:
-                client = self._client
-            for datagram in self._next_datagrams():
+                peer = self._client
+            datagrams = self._next_datagrams()
+            if peer is None:  # nothing streams before a request names the client
+                continue
+            for datagram in datagrams:
                 # The client may have closed its socket: like a real sensor, keep going.
                 with contextlib.suppress(OSError):
-                    self._socket.sendto(datagram, client)
+                    self._socket.sendto(datagram, peer)

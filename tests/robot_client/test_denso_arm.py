@@ -19,7 +19,7 @@ from robot_client.drivers.bcap import (
     BcapConnectionError,
     BcapError,
 )
-from robot_client.drivers.denso import ArmHaltedError, DensoArm, DensoArmConfig
+from robot_client.drivers.denso import ArmHaltedError, DensoArm, DensoArmConfig, read_joints
 from robot_client.fakes.rc8 import PROVIDER, FakeRC8
 from robot_client.motion import plan_move
 from robot_client.safety import ForceAbort
@@ -305,6 +305,32 @@ def test_a_failed_connect_releases_what_it_took(rc8):
     assert _names(rc8.calls)[-2:] == ["Controller_Disconnect", "ServiceStop"]
     assert rc8.live_handles() == {}
     assert not arm.client.connected
+
+
+def test_read_joints_reads_curjnt_without_taking_the_arm_and_gives_everything_back(rc8):
+    joints = read_joints(rc8.host, rc8.port, timeout_s=1.0)
+    assert len(joints) == 6 and all(isinstance(j, float) for j in joints)
+    assert _names(rc8.calls) == [
+        *SESSION,
+        "CurJnt",
+        "Robot_Release",
+        "Controller_Disconnect",
+        "ServiceStop",
+    ]
+    assert rc8.live_handles() == {}
+
+
+def test_read_joints_gives_everything_back_when_curjnt_or_the_robot_fails(rc8):
+    rc8.inject_hresult("CurJnt", E_CAO_OBJECT_NOTFOUND)
+    with pytest.raises(BcapError):
+        read_joints(rc8.host, rc8.port, timeout_s=1.0)
+    assert _names(rc8.calls)[-3:] == ["Robot_Release", "Controller_Disconnect", "ServiceStop"]
+    assert rc8.live_handles() == {}
+    with pytest.raises(BcapError) as info:
+        read_joints(rc8.host, rc8.port, timeout_s=1.0, robot_name="Arm2")
+    assert info.value.hresult == E_CAO_OBJECT_NOTFOUND
+    assert _names(rc8.calls)[-3:] == ["Controller_GetRobot", "Controller_Disconnect", "ServiceStop"]
+    assert rc8.live_handles() == {}
 
 
 def test_connect_to_nothing_raises_a_clear_error(rc8):
