@@ -20,7 +20,11 @@ For each CSST (k, l) and each of its M demonstrations:
 
 Every pair a demonstrator grasps is one the cell can execute (its reach,
 ``robot_client.reach``, the rule ``POST /v1/grasp`` keeps to): "furthest" is the furthest
-executable pair, and a CSST whose pairs the cell cannot execute is not visible to it.
+executable pair, and a CSST whose pairs the cell cannot execute is not visible to it. The
+pair's two points are placed on the cloth by the service, as every policy's are: they
+are posted alone as the candidates of ``POST /v1/grasp`` (the ground-truth path of
+``sis+gt-seams``), which moves each the gripper's half-width inside the garment; a pair
+the service cannot place is passed over for the next furthest (``placed_pair``).
 
 Under the first-step attribution each demonstration counts once, for its step-1 CSST,
 with R the mean ncov over its T steps (eq. 5-6): the matrix of these trials is U_init.
@@ -31,6 +35,7 @@ place in the matrix), so a repeated command repeats the same demonstrations.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,6 +56,7 @@ DEMONSTRATOR_ORDER = tuple((t, t) for t in CROSSING_TYPES) + tuple(
     c for c in CSSTS if not (c[0] == c[1] and c[0] in CROSSING_TYPES)
 )
 POLICY = "demonstration"
+PLACE_TRIES = 5  # pairs of a CSST, most distant first, offered to the service to place
 
 
 def csst_name(csst: tuple[str, str]) -> str:
@@ -77,35 +83,42 @@ class Point:
     dm_type: str
     x: float
     y: float
+    # the ground-truth item it stands for, in the grasp API's shapes: ("segments" or
+    # "crossings", the item); None for a point the service placed
+    item: tuple[str, tuple[tuple[str, object], ...]] | None = None
 
 
 def ground_truth_points(ground_truth: dict) -> list[Point]:
     """Grasp candidates of the ground truth: segment midpoints and crossing centres."""
+    from robot_client.episode import api_candidates
+
+    api = api_candidates(ground_truth)
     points = [
         Point(
             SEGMENT_TO_DM[s["type"]],
             (float(s["x1"]) + float(s["x2"])) / 2,
             (float(s["y1"]) + float(s["y2"])) / 2,
+            ("segments", tuple(a.items())),
         )
-        for s in ground_truth.get("segments", [])
+        for s, a in zip(ground_truth.get("segments", []), api["segments"], strict=True)
         if s.get("type") in SEGMENT_TO_DM
     ]
     points += [
-        Point(c["type"], float(c["x"]), float(c["y"]))
-        for c in ground_truth.get("crossings", [])
+        Point(c["type"], float(c["x"]), float(c["y"]), ("crossings", tuple(a.items())))
+        for c, a in zip(ground_truth.get("crossings", []), api["crossings"], strict=True)
         if c.get("type") in CROSSING_TYPES
     ]
     return points
 
 
-def furthest_pair(
+def ranked_pairs(
     points: list[Point], csst: tuple[str, str], reach: CellReach | None = None
-) -> tuple[Point, Point] | None:
-    """The most distant pair of that CSST (two distinct points; given ``reach``, one the
-    cell can execute); None when not visible."""
+) -> list[tuple[Point, Point]]:
+    """The pairs of that CSST (two distinct points; given ``reach``, those the cell can
+    execute), most distant first; each ordered left to right by (x, y)."""
     a = [p for p in points if p.dm_type == csst[0]]
     b = [p for p in points if p.dm_type == csst[1]]
-    best, pair = -1.0, None
+    scored = []
     for i, p in enumerate(a):
         for j, q in enumerate(b):
             if csst[0] == csst[1] and j <= i:
@@ -113,23 +126,73 @@ def furthest_pair(
             if reach is not None and not reach.executable([(p.x, p.y)], [(q.x, q.y)])[0, 0]:
                 continue
             d = (p.x - q.x) ** 2 + (p.y - q.y) ** 2
-            if d > best:
-                best, pair = d, (p, q)
-    if pair is None:
-        return None
-    p, q = pair
-    return (p, q) if (p.x, p.y) <= (q.x, q.y) else (q, p)
+            scored.append((-d, len(scored), (p, q) if (p.x, p.y) <= (q.x, q.y) else (q, p)))
+    scored.sort(key=lambda t: (t[0], t[1]))
+    return [pair for _, _, pair in scored]
+
+
+def furthest_pair(
+    points: list[Point], csst: tuple[str, str], reach: CellReach | None = None
+) -> tuple[Point, Point] | None:
+    """The most distant pair of that CSST (``ranked_pairs``); None when not visible."""
+    pairs = ranked_pairs(points, csst, reach)
+    return pairs[0] if pairs else None
+
+
+Placer = Callable[[tuple[Point, Point]], "tuple[Point, Point] | None"]
 
 
 def demonstrator_choice(
-    points: list[Point], reach: CellReach | None = None
+    points: list[Point], reach: CellReach | None = None, place: Placer | None = None
 ) -> tuple[tuple[str, str], Point, Point] | None:
-    """The demonstrator's grasp after step 1 (module docstring, 3.)."""
+    """The demonstrator's grasp after step 1 (module docstring, 3.); given ``place``
+    (``placed_pair``), the first of the CSST's pairs, most distant first, that it places."""
     for csst in DEMONSTRATOR_ORDER:
-        pair = furthest_pair(points, csst, reach)
+        pair = first_placed(ranked_pairs(points, csst, reach), place)
         if pair is not None:
             return csst, pair[0], pair[1]
     return None
+
+
+def first_placed(
+    pairs: list[tuple[Point, Point]], place: Placer | None, tries: int = PLACE_TRIES
+) -> tuple[Point, Point] | None:
+    """The first pair ``place`` places, of the ``tries`` most distant (no ``place``: the
+    first pair as it is)."""
+    if place is None:
+        return pairs[0] if pairs else None
+    for pair in pairs[:tries]:
+        placed = place(pair)
+        if placed is not None:
+            return placed
+    return None
+
+
+def placed_pair(
+    client, image: np.ndarray, cell: str, garment_id: str | None, pair: tuple[Point, Point]
+) -> tuple[Point, Point] | None:
+    """The pair as ``POST /v1/grasp`` places it on the image's cloth, the two points
+    posted alone as its candidates (they make the one CSST present); None when the service
+    finds no executable placement of them (``no-candidate-pair``)."""
+    from robot_client.service_client import NO_CANDIDATE_PAIR_PROBLEM, ServiceRejected
+
+    given: dict[str, list[dict]] = {"segments": [], "crossings": []}
+    for p in pair:
+        if p.item is None:
+            raise ValueError("a placed pair needs the ground-truth items of its points")
+        given[p.item[0]].append(dict(p.item[1]))
+    try:
+        answer = client.grasp(image, "sis", cell, garment_id, candidates=given)
+    except ServiceRejected as exc:
+        if exc.problem_type != NO_CANDIDATE_PAIR_PROBLEM:
+            raise
+        return None
+    types = {p.dm_type for p in pair}
+    if set(answer.csst) != types:
+        raise RuntimeError(f"POST /v1/grasp placed the pair as {answer.csst}, not {sorted(types)}")
+    left = Point(answer.csst[0], answer.left.x, answer.left.y)
+    right = Point(answer.csst[1], answer.right.x, answer.right.y)
+    return left, right
 
 
 def demonstration_seed(seed: int, csst: tuple[str, str], index: int) -> int:
@@ -169,9 +232,17 @@ def demonstrate(task: dict) -> dict:
         )
         reach = cell_reach(cell)
         with cell:
+
+            def place(pair: tuple[Point, Point]) -> tuple[Point, Point] | None:
+                return placed_pair(client, image, cell.name, task["garment_id"], pair)
+
+            def visible() -> tuple[Point, Point] | None:
+                points = ground_truth_points(cell.ground_truth())
+                return first_placed(ranked_pairs(points, csst, reach), place)
+
             try:
                 image, ncov, _ = runner.randomize()
-                pair = furthest_pair(ground_truth_points(cell.ground_truth()), csst, reach)
+                pair = visible()
                 tries = 0
                 while pair is None:
                     if tries >= task["max_randomize"]:
@@ -182,7 +253,7 @@ def demonstrate(task: dict) -> dict:
                     cell.randomize((float(xs[pick]), float(ys[pick])))
                     tries += 1
                     image, ncov, _ = runner.randomize()  # under the threshold again
-                    pair = furthest_pair(ground_truth_points(cell.ground_truth()), csst, reach)
+                    pair = visible()
             except (Unseen, RandomizeFailed) as exc:
                 record["unseen"] = str(exc)
                 return record
@@ -218,7 +289,7 @@ def demonstrate(task: dict) -> dict:
                 if ncov >= params.trial.flattened_ncov:
                     flattened_early = index < task["steps"]
                     break
-                choice = demonstrator_choice(ground_truth_points(cell.ground_truth()), reach)
+                choice = demonstrator_choice(ground_truth_points(cell.ground_truth()), reach, place)
             outbox.close_trial(trial_id, TrialClose(flattened_early=flattened_early))
             runner._wait_for("delivering the outbox", lambda: None)
             record["ncovs"] = ncovs

@@ -155,3 +155,71 @@ def test_the_demonstrator_keeps_to_the_cells_reach():
     assert (q.x, q.y) != (90.0, 100.0) and max(p.x, q.x) <= 80
     csst, p, q = demo.demonstrator_choice(points, reach)
     assert csst != ("bottom_hem", "bottom_hem")  # its only pair reaches the hem at 90 px
+
+
+class PlacingService:
+    """A stand-in for ``POST /v1/grasp`` with given candidates: refuses the pairs whose
+    points it is told to, places the others 5 px to the right, and records what it got."""
+
+    def __init__(self, refuse_x: set[float]):
+        self.refuse_x = refuse_x
+        self.posted: list[dict] = []
+
+    def grasp(self, image, policy, cell, garment_id, candidates=None):
+        from robot_client.service_client import GraspDecision, ServiceRejected
+
+        self.posted.append(candidates)
+        points = [((s["x1"] + s["x2"]) / 2, (s["y1"] + s["y2"]) / 2, s["type"])
+                  for s in candidates["segments"]]  # fmt: skip
+        points += [(c["x"], c["y"], c["type"]) for c in candidates["crossings"]]
+        if any(x in self.refuse_x for x, _, _ in points):
+            raise ServiceRejected(
+                "no candidate pair", 422, {"type": "https://sis.invalid/problems/no-candidate-pair"}
+            )
+        (lx, ly, lt), (rx, ry, rt) = sorted(points)
+        dm = {"inward": "dotted"}
+        return GraspDecision(
+            left={"x": lx + 5, "y": ly}, right={"x": rx + 5, "y": ry},
+            csst=sorted([dm.get(lt, lt), dm.get(rt, rt)]), score=None, trials=0,
+            policy=policy, matrix_version=0, candidates={}, timing_ms={},
+        )  # fmt: skip
+
+
+def test_the_service_places_the_pair_and_a_refused_pair_gives_way_to_the_next():
+    points = demo.ground_truth_points(GROUND_TRUTH)
+    service = PlacingService(refuse_x={90.0})
+
+    def place(pair):
+        return demo.placed_pair(service, None, "sim", None, pair)
+
+    # bottom_hem-bottom_hem's one pair is refused, neck_point-neck_point is not visible:
+    # bottom_hem-neck_point, whose most distant pair is refused too, its next is taken
+    csst, p, q = demo.demonstrator_choice(points, None, place)
+    assert csst == ("bottom_hem", "neck_point")
+    assert {(p.x, p.y), (q.x, q.y)} == {(15.0, 100.0), (45.0, 5.0)}
+    assert all(len(c["segments"]) + len(c["crossings"]) == 2 for c in service.posted)
+    assert service.posted[0]["crossings"] == [
+        {"type": "bottom_hem", "x": 10, "y": 100},
+        {"type": "bottom_hem", "x": 90, "y": 100},
+    ]
+    # of a CSST's pairs, the most distant placed one: bottom_hem-solid without (90, 100)
+    pair = demo.first_placed(demo.ranked_pairs(points, ("bottom_hem", "solid")), place)
+    assert pair is not None and {(pair[0].x, pair[0].y), (pair[1].x, pair[1].y)} == {
+        (15.0, 100.0),
+        (55.0, 60.0),
+    }
+    assert demo.first_placed(demo.ranked_pairs(points, ("bottom_hem", "bottom_hem")), place) is None
+
+
+def test_a_service_error_other_than_no_pair_is_not_taken_for_an_unplaceable_pair():
+    from robot_client.service_client import ServiceRejected
+
+    class Refusing:
+        def grasp(self, *args, **kwargs):
+            raise ServiceRejected("bad request", 422, {"type": "x/invalid-request"})
+
+    pair = demo.furthest_pair(demo.ground_truth_points(GROUND_TRUTH), ("shoulder", "solid"))
+    assert pair is None
+    pair = demo.furthest_pair(demo.ground_truth_points(GROUND_TRUTH), ("bottom_hem", "solid"))
+    with pytest.raises(ServiceRejected, match="bad request"):
+        demo.placed_pair(Refusing(), None, "sim", None, pair)
