@@ -11,7 +11,9 @@ literals (````sis````) are shown as plain words.
 from __future__ import annotations
 
 import argparse
+import importlib
 import re
+from collections.abc import Iterable
 
 _LITERAL = re.compile(r"``([^`]+)``")
 
@@ -53,3 +55,22 @@ class Parser(argparse.ArgumentParser):
     def __init__(self, *args, **kwargs) -> None:
         kwargs.setdefault("formatter_class", HelpFormatter)
         super().__init__(*args, **kwargs)
+
+
+def command_parser(prog: str, description: str, modules: Iterable[str]) -> argparse.ArgumentParser:
+    """A ``Parser`` whose commands each of ``modules`` adds with its ``register(subparsers)``.
+
+    A module that is not installed is left out (a side installed without that part); an
+    import that fails inside an installed module is raised.
+    """
+    parser = Parser(prog=prog, description=description)
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name in modules:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:
+                raise
+            continue
+        module.register(sub)
+    return parser

@@ -6,10 +6,9 @@ Each command group lives in its own module with a ``register(subparsers)`` funct
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
-from sis_contract.cli_help import Parser
+from sis_contract.cli_help import command_parser
 from sis_contract.extras import missing_extra
 
 COMMAND_MODULES = (
@@ -24,17 +23,7 @@ COMMAND_MODULES = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = Parser(prog="sis-robot", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:
-                raise
-            continue
-        module.register(sub)
-    return parser
+    return command_parser("sis-robot", __doc__.splitlines()[0], COMMAND_MODULES)
 
 
 def main(argv: list[str] | None = None) -> int:

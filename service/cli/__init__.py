@@ -8,10 +8,9 @@ stays fast.
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
-from sis_contract.cli_help import Parser
+from sis_contract.cli_help import command_parser
 
 # module name -> registers these sub-commands
 COMMAND_MODULES = (
@@ -19,23 +18,12 @@ COMMAND_MODULES = (
     "service.cli.demo",  # demo
     "service.cli.db",  # db upgrade|downgrade|current
     "service.cli.dataset",  # dataset validate|export-yolo|import-cvat|import-labelme
-    "service.cli.train",  # train sle|scd1|scd2, evaluate-detector
     "service.cli.perception",  # train-sfem, export, evaluate-sfem
 )
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = Parser(prog="sis", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:
-                raise
-            continue
-        module.register(sub)
-    return parser
+    return command_parser("sis", __doc__.splitlines()[0], COMMAND_MODULES)
 
 
 def main(argv: list[str] | None = None) -> int:
