@@ -27,9 +27,10 @@ import time
 import numpy as np
 
 from robot_client.calibration import fit_homography
-from robot_client.cell import Cell, ThreadedExecutor
+from robot_client.cell import Cell
 from robot_client.devices import Wrench
 from robot_client.drivers.denso import DensoArm, DensoArmConfig
+from robot_client.executor import ThreadedExecutor
 from robot_client.fakes.rc8 import FakeRC8
 from robot_client.motion import plan_move
 from robot_client.safety import ForceAbort, SafetyLimits

@@ -1,20 +1,20 @@
 """The dual-arm cell: two arms, two grippers, two wrist sensors, a camera, a calibration.
 
-``Cell`` turns the service's grasp pair (image pixels) into the paper's Grasp&Fling
-(Sec. V-A-1: grasp, lift, stretch until 0.8 N on the wrist sensors, quintic fling, lay
-down, release) and Randomize (Sec. V-A-2) on whatever devices it was built with: DENSO
-arms streamed by ``ThreadedExecutor``, or the simulated cell, whose world executes
-trajectories itself. Every trajectory passes ``check_plan`` and a start check before the
-executor sees it, and the wrist forces are checked before every controller cycle of it
-(the executor's guard), so that the arms stop within one cycle of the force limit. The
-fling is planned from where the stretch ended; when its stroke or lay-down would leave a
-workspace (a garment grasped near the workspace's edge, or stretched along the fling
-direction), the stretched garment is first carried by the smallest horizontal shift that
-keeps the whole fling ``FlingParams.workspace_margin_m`` inside both workspaces (centred in
-the room there is when that is less), so the plan that reaches ``check_plan`` fits rather
-than being refused; only a fling deeper or wider than the workspaces is. A primitive
-never raises: it answers a ``StepOutcome`` whose ``outcome`` is one of the step outcomes
-of the service's API (``ok``, ``grasp_failure``, ``motion_failure``,
+``Cell`` turns the service's grasp pair (image pixels) into the paper's Grasp&Fling (Sec.
+V-A-1: grasp, lift, stretch until 0.8 N on the wrist sensors, quintic fling, lay down,
+release) and Randomize (Sec. V-A-2) on whatever devices it was built with: DENSO arms
+streamed by ``robot_client.executor.ThreadedExecutor``, or the simulated cell, whose world
+executes trajectories itself. Every trajectory passes ``check_plan`` and a start check
+before the executor sees it, and the wrist forces are checked before every controller
+cycle of it (the executor's guard), so that the arms stop within one cycle of the force
+limit. The fling is planned from where the stretch ended; when its stroke or lay-down
+would leave a workspace (a garment grasped near the workspace's edge, or stretched along
+the fling direction), the stretched garment is first carried by the smallest horizontal
+shift that keeps the whole fling ``FlingParams.workspace_margin_m`` inside both workspaces
+(centred in the room there is when that is less), so the plan that reaches ``check_plan``
+fits rather than being refused; only a fling deeper or wider than the workspaces is. A
+primitive never raises: it answers a ``StepOutcome`` whose ``outcome`` is one of the step
+outcomes of the service's API (``ok``, ``grasp_failure``, ``motion_failure``,
 ``release_failure``), so that the episode loop can record it.
 """
 
@@ -22,15 +22,15 @@ from __future__ import annotations
 
 import logging
 import math
-import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Literal, Protocol, TypedDict
 
 import numpy as np
 
 from robot_client.calibration import Calibration
 from robot_client.devices import Arm, Camera, Device, ForceTorqueSensor, Gripper, Guard
+from robot_client.executor import halt_quietly
 from robot_client.motion import (
     ApproachParams,
     DualArmTrajectory,
@@ -44,7 +44,6 @@ from robot_client.motion import (
 from robot_client.params import PrimitiveParams
 from robot_client.safety import (
     SafetyLimits,
-    UnsafePlan,
     check_force,
     check_plan,
     check_start,
@@ -74,6 +73,17 @@ class StepOutcome:
         return self.outcome == "ok"
 
 
+class _TablePoints(TypedDict, total=False):
+    """Where a primitive grasped, as ``StepOutcome`` records it."""
+
+    left_table: tuple[float, float, float]
+    right_table: tuple[float, float, float]
+
+
+def _xyz(p: np.ndarray) -> tuple[float, float, float]:
+    return (float(p[0]), float(p[1]), float(p[2]))
+
+
 class DualArmExecutor(Protocol):
     """Something that moves both tool points along a trajectory sampled at its cycle.
 
@@ -86,78 +96,6 @@ class DualArmExecutor(Protocol):
     def execute(self, traj: DualArmTrajectory, guard: Guard | None = None) -> None: ...
 
 
-class MotionError(RuntimeError):
-    """An arm failed while executing a trajectory."""
-
-
-class _Stopped(Exception):
-    """The other arm's stream failed or its guard refused: this one stops too."""
-
-
-class ThreadedExecutor:
-    """Streams both real arms at the same time, one thread per arm.
-
-    Each arm's ``stream`` blocks at the controller cycle (slave mode on an RC8), so the two
-    threads run side by side. Each calls the guard before each of its points: a guard that
-    refuses stops both arms before their next point, and its exception is raised as it is.
-    When one arm fails the other is halted, and the failure is raised once both stopped.
-    """
-
-    def __init__(self, left: Arm, right: Arm) -> None:
-        self.left, self.right = left, right
-
-    def execute(self, traj: DualArmTrajectory, guard: Guard | None = None) -> None:
-        for arm in (self.left, self.right):
-            if not np.isclose(arm.cycle_s, traj.dt):
-                raise UnsafePlan(
-                    f"{arm.name} streams at {arm.cycle_s * 1000:.1f} ms, the plan at {traj.dt * 1000:.1f} ms"
-                )
-        errors: dict[str, BaseException] = {}
-        refusals: list[BaseException] = []
-        stop = threading.Event()
-
-        def checked() -> None:
-            if stop.is_set():
-                raise _Stopped()
-            if guard is None:
-                return
-            try:
-                guard()
-            except BaseException as exc:
-                refusals.append(exc)
-                stop.set()
-                raise
-
-        def run(arm: Arm, positions: np.ndarray, other: Arm) -> None:
-            try:
-                arm.stream(positions, checked)
-            except BaseException as exc:
-                errors[arm.name] = exc
-                if not stop.is_set():
-                    stop.set()
-                    _halt_quietly(other)
-
-        if len(traj) < 2:
-            return
-        # The first sample is where the arms are: streaming it again would cost a cycle.
-        threads = [
-            threading.Thread(target=run, args=(arm, path[1:], other), name=f"stream-{arm.name}")
-            for arm, path, other in (
-                (self.left, traj.left, self.right),
-                (self.right, traj.right, self.left),
-            )
-        ]
-        for thread in threads:
-            thread.start()
-        for thread in threads:
-            thread.join()
-        if refusals:
-            raise refusals[0]
-        if errors:
-            name, exc = next(iter(errors.items()))
-            raise MotionError(f"{name} failed while streaming: {exc}") from exc
-
-
 def _table_point(point) -> np.ndarray:
     """A table point as (x, y, z): an (x, y) is on the table surface (z = 0)."""
     p = np.asarray(point, dtype=float).ravel()
@@ -166,13 +104,6 @@ def _table_point(point) -> np.ndarray:
     if p.shape != (3,) or not np.all(np.isfinite(p)):
         raise ValueError(f"a table point is a finite (x, y) or (x, y, z), got {point!r}")
     return p
-
-
-def _halt_quietly(arm: Arm) -> None:
-    try:
-        arm.halt()
-    except Exception as exc:  # the original failure is the one to report
-        log.warning("halting %s failed: %s", arm.name, exc)
 
 
 class _PhaseFailure(Exception):
@@ -317,8 +248,8 @@ class Cell:
             raise
 
     def halt(self) -> None:
-        _halt_quietly(self.left_arm)
-        _halt_quietly(self.right_arm)
+        halt_quietly(self.left_arm)
+        halt_quietly(self.right_arm)
 
     # --- primitives ------------------------------------------------------------------
     def table_points(self, left_px, right_px) -> tuple[np.ndarray, np.ndarray]:
@@ -344,7 +275,7 @@ class Cell:
             return StepOutcome("motion_failure", str(exc))
         if left_t[0] > right_t[0]:
             left_t, right_t = right_t, left_t
-        points = {"left_table": tuple(left_t.tolist()), "right_table": tuple(right_t.tolist())}
+        points: _TablePoints = {"left_table": _xyz(left_t), "right_table": _xyz(right_t)}
         try:
             self._phase("motion_failure", "approach", self._approach, left_t, right_t)
             self._phase("grasp_failure", "grasp", self._grasp_both)
@@ -398,7 +329,9 @@ class Cell:
         side: Literal["left", "right"] = "left" if use_left else "right"
         arm_start, idle = (left, right) if use_left else (right, left)
         gripper = self.left_gripper if use_left else self.right_gripper
-        points = {f"{side}_table": tuple(point.tolist())}
+        points: _TablePoints = (
+            {"left_table": _xyz(point)} if use_left else {"right_table": _xyz(point)}
+        )
         try:
             plan = self._phase(
                 "motion_failure",

@@ -32,7 +32,8 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from robot_client.calibration import Calibration, CalibrationError
-from robot_client.cell import Cell, ThreadedExecutor
+from robot_client.cell import Cell
+from robot_client.executor import ThreadedExecutor
 from robot_client.motion import ApproachParams
 from robot_client.params import PrimitiveParams
 from robot_client.safety import SafetyLimits
@@ -196,7 +197,7 @@ def build_cell(config: CellConfig) -> Cell:
 
 
 def _cell(config: CellConfig, devices: dict[str, Any], **extra: Any) -> Cell:
-    options = {
+    options: dict[str, Any] = {
         "limits": config.safety,
         "params": config.primitives,
         "approach": config.approach,
@@ -216,8 +217,10 @@ def _build_denso(config: CellConfig) -> Cell:
     from robot_client.drivers.ati import AtiRdtSensor, AtiSensorConfig
     from robot_client.drivers.denso import DensoArm
 
-    section = config.denso
-    calibration = _load_calibration(config.calibration)
+    section, calibration_path = config.denso, config.calibration
+    if section is None or calibration_path is None:  # CellConfig's validator refuses both
+        raise CellConfigError("backend 'denso' needs a [denso] section and a calibration file")
+    calibration = _load_calibration(calibration_path)
     left = DensoArm(denso_arm_config(config, "left", calibration))
     right = DensoArm(denso_arm_config(config, "right", calibration))
     grippers = [
@@ -306,7 +309,7 @@ def _build_sim(config: CellConfig) -> Cell:
         raise CellConfigError(f"the sim backend cannot be loaded: {exc}") from exc
 
     try:
-        sim = SimCell(**config.sim.options)
+        sim = SimCell(**(config.sim or SimBackend()).options)
     except (TypeError, ValueError) as exc:
         raise CellConfigError(f"sim.options: {exc}") from exc
     calibration = (

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from robot_client.calibration import fit_homography
-from robot_client.cell import Cell, ThreadedExecutor
+from robot_client.cell import Cell
 from robot_client.devices import ForceTorqueSensor, Wrench
 from robot_client.drivers.ati import (
     FORCE_UNITS,
@@ -32,6 +32,7 @@ from robot_client.drivers.ati import (
     encode_request,
     parse_calibration_page,
 )
+from robot_client.executor import ThreadedExecutor
 from robot_client.fakes.rdt import FakeRdtSensor
 from robot_client.motion import plan_move
 

@@ -9,12 +9,13 @@ import pytest
 from PIL import Image
 
 from robot_client.calibration import fit_homography
-from robot_client.cell import Cell, ThreadedExecutor
+from robot_client.cell import Cell
 from robot_client.config import CellConfig, CellConfigError, build_cell, load_cell_config
 from robot_client.drivers.ati import AtiRdtSensor
 from robot_client.drivers.camera import FileCamera
 from robot_client.drivers.denso import DensoArm, DensoHandGripper
 from robot_client.drivers.modbus_gripper import ModbusGripper
+from robot_client.executor import ThreadedExecutor
 from robot_client.fakes.rc8 import FakeRC8
 from robot_client.fakes.rdt import FakeRdtSensor
 from robot_client.params import FlingParams

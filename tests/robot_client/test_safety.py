@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from robot_client.calibration import fit_homography
-from robot_client.cell import Cell, MotionError, ThreadedExecutor
+from robot_client.cell import Cell
 from robot_client.devices import Wrench
+from robot_client.executor import MotionError, ThreadedExecutor
 from robot_client.motion import DualArmTrajectory, plan_fling, plan_move
 from robot_client.params import FlingParams
 from robot_client.safety import (
