@@ -18,6 +18,7 @@ waits) does a cell that knows its ground-truth seams (the simulated cell) send t
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from collections.abc import Callable
@@ -185,7 +186,8 @@ class EpisodeRunner:
                 )
             time.sleep(min(pause, max(0.0, deadline - time.monotonic()) + self.poll_s))
 
-    def _coverage(self, image: np.ndarray) -> Coverage:
+    def _measure(self, image: np.ndarray) -> tuple[Coverage, float]:
+        """The service's coverage of ``image`` and its ncov, which the loop cannot go on without."""
         coverage = self._wait_for(
             "coverage", lambda: self.client.coverage(image, self.garment_id, self.cell.name)
         )
@@ -194,7 +196,17 @@ class EpisodeRunner:
                 "the service gives no ncov for this image: register the flattened garment "
                 "(POST /v1/garments) and pass its id as --garment-id"
             )
-        return coverage
+        return coverage, coverage.ncov
+
+    def _coverage(self, image: np.ndarray) -> Coverage:
+        """The service's coverage of ``image``, with an ncov (``_measure``)."""
+        return self._measure(image)[0]
+
+    def _ground_truth(self) -> dict:
+        """The cell's ground-truth seams of what its camera sees now."""
+        if self.cell.ground_truth is None:
+            raise EpisodeError("the cell offers no ground-truth seams")
+        return self.cell.ground_truth()
 
     def _grasp(self, image: np.ndarray) -> GraspDecision:
         seed = int(self.grasp_rng.integers(2**31 - 1)) if self.policy in SEEDED_POLICIES else None
@@ -202,7 +214,7 @@ class EpisodeRunner:
         def decide() -> GraspDecision:
             given = None
             if self.use_ground_truth and self.policy not in MASK_POLICIES:
-                given = api_candidates(self.cell.ground_truth())
+                given = api_candidates(self._ground_truth())
             return self.client.grasp(
                 image, self.policy, self.cell.name, self.garment_id, seed=seed, candidates=given
             )
@@ -263,7 +275,7 @@ class EpisodeRunner:
         """Randomize until ncov < threshold (Sec. V-A-2); returns the image, its ncov, tries."""
         params = self.params.randomize
         image = self.cell.capture()
-        ncov = self._coverage(image).ncov
+        _, ncov = self._measure(image)
         tries = 0
         while ncov >= params.ncov_threshold:
             if tries >= params.max_repeats:
@@ -271,7 +283,7 @@ class EpisodeRunner:
                     f"Randomize left ncov at {ncov:.2f} after {tries} tries (needs < {params.ncov_threshold})"
                 )
             mask = self._wait_for(
-                "garment mask", lambda img=image: self.client.garment_mask(img, self.cell.name)
+                "garment mask", functools.partial(self.client.garment_mask, image, self.cell.name)
             )
             ys, xs = np.nonzero(mask)
             if len(xs) == 0:
@@ -282,7 +294,7 @@ class EpisodeRunner:
             if not outcome.ok:
                 log.warning("Randomize try %d: %s (%s)", tries, outcome.outcome, outcome.detail)
             image = self.cell.capture()
-            ncov = self._coverage(image).ncov
+            _, ncov = self._measure(image)
         return image, ncov, tries
 
     def run_trial(self) -> TrialResult:
@@ -302,7 +314,7 @@ class EpisodeRunner:
                 # The perception found no candidate pair: nothing was grasped, so this is
                 # the step's own outcome, not a grasp failure; the trial ends with it.
                 self._ensure_trial(result)
-                extra = {"reason": str(exc)}
+                extra: dict[str, object] = {"reason": str(exc)}
                 gt_pair = self._ground_truth_pair(image)
                 if gt_pair is not None:
                     extra["gt_pair"] = gt_pair
@@ -316,8 +328,7 @@ class EpisodeRunner:
                 (decision.left.x, decision.left.y), (decision.right.x, decision.right.y)
             )
             image = self.cell.capture()
-            coverage = self._coverage(image)
-            ncov = coverage.ncov
+            coverage, ncov = self._measure(image)
             extra = {"score": decision.score, "matrix_version": decision.matrix_version}
             if gt_pair is not None:
                 extra["gt_pair"] = gt_pair
@@ -351,14 +362,16 @@ class EpisodeRunner:
             if ncov >= trial.flattened_ncov:
                 result.flattened_early = index < trial.max_steps
                 break
-        self.outbox.close_trial(result.trial_id, TrialClose(flattened_early=result.flattened_early))
+        trial_id = self._ensure_trial(result)
+        self.outbox.close_trial(trial_id, TrialClose(flattened_early=result.flattened_early))
         self._try_flush()
         return result
 
-    def _ensure_trial(self, result: TrialResult) -> None:
-        """Create the trial once its policy is known (after the first grasp answer)."""
+    def _ensure_trial(self, result: TrialResult) -> str:
+        """The trial's id, the trial created once its policy is known (after the first
+        grasp answer)."""
         if result.trial_id is not None:
-            return
+            return result.trial_id
         result.policy = self.trial_policy
         body = TrialCreate(
             policy=result.policy,
@@ -368,16 +381,18 @@ class EpisodeRunner:
         )
         result.trial_id = self.outbox.create_trial(body)
         self._try_flush()
+        return result.trial_id
 
     def _record(
         self, result: TrialResult, step: StepRecord, image: np.ndarray | None = None
     ) -> None:
         """Write a step, then the image its grasp was decided on (for the dashboard)."""
+        trial_id = self._ensure_trial(result)
         result.steps.append(step)
-        self.outbox.post_step(result.trial_id, step)
+        self.outbox.post_step(trial_id, step)
         if image is not None:
             seam_map = self._seam_map(image) if self.post_seam_maps else None
-            self.outbox.post_step_image(result.trial_id, step.index, encode_png(image), seam_map)
+            self.outbox.post_step_image(trial_id, step.index, encode_png(image), seam_map)
         self._try_flush()
 
     def _seam_map(self, image: np.ndarray) -> bytes | None:
