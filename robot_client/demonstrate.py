@@ -35,6 +35,7 @@ place in the matrix), so a repeated command repeats the same demonstrations.
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -222,7 +223,10 @@ def demonstrate(task: dict) -> dict:
     params = config.primitives.model_copy(update={"trial": trial_params})
     record = {"csst": list(csst), "index": task["index"], "seed": task["seed"], "trial_id": None}
     client = ServiceClient(task["service"], api_key=task.get("api_key"), timeout_s=task["timeout"])
-    outbox = Outbox(Path(task["outbox"]))
+    outbox_path = Path(task["outbox"])
+    if task.get("outbox_per_process"):  # one SQLite outbox per worker process
+        outbox_path = outbox_path.with_name(f"{outbox_path.stem}-{os.getpid()}.sqlite3")
+    outbox = Outbox(outbox_path)
     try:
         cell = build_cell(config)
         if cell.ground_truth is None:

@@ -6,7 +6,8 @@ those of ``--cssts``) under one progress bar, stores the trials as ``source=huma
 of the cell, and writes ``DIR/card.json``: the command, the seed, and per CSST the
 demonstrations stored, those whose pair never showed, and the resulting u_kl and M_kl.
 One result file per demonstration in ``DIR/demonstrations/`` makes the same command
-continue an interrupted run. The trials become the shipped prior with
+continue an interrupted run; ``--workers K`` runs K demonstrations at a time, each in its
+own process with its own cell and outbox. The trials become the shipped prior with
 ``sis db export-trials DIR/trials.json --source human --cell NAME`` (docs/evaluation.md).
 Exit 0 when every demonstration ran, 1 when the loop had to stop, 2 for unusable options.
 """
@@ -45,6 +46,12 @@ def register(subparsers) -> None:
         default=20,
         help="further Randomize tries for a pair of the CSST to show before it counts as unseen",
     )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="demonstrations at a time, each in its own process (a cell each)",
+    )
     parser.set_defaults(handler=run)
 
 
@@ -66,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
             ("--per-csst", args.per_csst, 1),
             ("--steps", args.steps, 1),
             ("--max-randomize", args.max_randomize, 1),
+            ("--workers", args.workers, 1),
         )
         config = load_cell_config(args.cell)
         if config.backend != "sim":
@@ -103,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
                     "seed": demo.demonstration_seed(args.seed, csst, index), "steps": args.steps,
                     "garment_id": garment_id, "max_randomize": args.max_randomize,
                     "outbox": str((out / "outbox" / "demonstrate.sqlite3").resolve()),
+                    "outbox_per_process": args.workers > 1,
                 }))  # fmt: skip
         total = len(cssts) * args.per_csst
         with (
@@ -111,12 +120,21 @@ def run(args: argparse.Namespace) -> int:
                 total=total, initial=total - len(tasks), desc="demonstrations", unit="trial"
             ) as bar,
         ):
-            for path, task in tasks:
-                record = demo.demonstrate(task)
+
+            def finished(record: dict) -> None:
+                name = demo.csst_name(tuple(record["csst"]))
+                path = out / "demonstrations" / name / f"{record['index']:04d}.json"
                 ev.write_json_atomic(path, record)
-                records[demo.csst_name(tuple(task["csst"]))].append(record)
+                records[name].append(record)
                 bar.update(1)
-                bar.set_postfix(csst=demo.csst_name(tuple(task["csst"])))
+                bar.set_postfix(csst=name)
+
+            if args.workers == 1:
+                ev.run_serial([task for _, task in tasks], finished, demo.demonstrate)
+            else:
+                ev.run_processes(
+                    [task for _, task in tasks], args.workers, finished, demo.demonstrate
+                )
         matrix = client.decision_matrix(sources="human", cell=config.name)
     except ev.PlanError as exc:
         print(f"error: {exc}", file=sys.stderr)

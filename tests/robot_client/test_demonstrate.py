@@ -78,6 +78,8 @@ def test_demonstrate_refuses_unusable_options(tmp_path, capsys):
     assert "--per-csst must be at least 1" in capsys.readouterr().err
     assert main([*base, "--cell", str(sim), "--cssts", "collar-solid"]) == 2
     assert "unknown CSST" in capsys.readouterr().err
+    assert main([*base, "--cell", str(sim), "--workers", "0"]) == 2
+    assert "--workers must be at least 1" in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -93,7 +95,7 @@ def test_demonstrations_on_the_simulated_cell_become_the_prior_of_a_fresh_store(
     try:
         code = main(["demonstrate", "--cell", str(cell), "--service", service.url,
                      "--per-csst", "1", "--steps", "2", "--cssts", "bottom_hem-bottom_hem",
-                     "--out", str(out), "--seed", "5"])  # fmt: skip
+                     "--out", str(out), "--seed", "5", "--workers", "2"])  # fmt: skip
         assert code == 0
         card = json.loads((out / "card.json").read_text())
         trials = httpx.get(f"{service.url}/v1/trials", params={"source": "human"}).json()
