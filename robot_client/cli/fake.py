@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import signal
-import socket
 import sys
 import threading
 
@@ -150,33 +149,11 @@ def _fail(exc: Exception) -> int:
 def _rc8(args: argparse.Namespace) -> int:
     from robot_client.fakes.rc8 import FakeRC8
 
-    class BoundRC8(FakeRC8):
-        """The fake on a chosen port (the tests' fake takes a free one)."""
-
-        def __init__(self, port: int, **kwargs) -> None:
-            super().__init__(**kwargs)
-            self.bound_port = port
-
-        def start(self) -> BoundRC8:
-            server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            try:
-                server.bind((self.host, self.bound_port))
-            except OSError:
-                server.close()
-                raise
-            server.listen()
-            server.settimeout(0.05)
-            self._server = server
-            self._running.set()
-            self._spawn(self._accept_loop)
-            return self
-
     try:
         _check_port(args.port)
         variables = dict(_variable(v) for v in (args.variable or DEFAULT_VARIABLES))
         joints = _floats(args.joints, 6, "--joints")
-        fake = BoundRC8(args.port, joints=tuple(joints), variables=variables).start()
+        fake = FakeRC8(joints=tuple(joints), variables=variables, port=args.port).start()
     except (ValueError, OSError) as exc:
         return _fail(exc)
     names = ", ".join(f"{k}={v}" for k, v in variables.items())

@@ -18,7 +18,6 @@ carried out and not answered). Every frame it receives is kept in ``frames``.
 
 from __future__ import annotations
 
-import contextlib
 import socket
 import struct
 import threading
@@ -32,6 +31,7 @@ from robot_client.drivers.gripper_maps import (
     registers_to_bytes,
     resolve_map,
 )
+from robot_client.fakes.tcp import LoopbackServer
 
 ILLEGAL_FUNCTION, ILLEGAL_ADDRESS, ILLEGAL_VALUE = 0x01, 0x02, 0x03
 
@@ -290,7 +290,6 @@ class FakeModbusGripper:
         self.map = resolve_map(gripper_map)
         self.unit_id = self.map.default_unit_id if unit_id is None else unit_id
         self.framing = framing
-        self.host, self.requested_port = host, port
         self.frames: list[bytes] = []  # every request frame received, as it came
         self._lock = threading.Lock()
         if isinstance(self.map, PackedMap):
@@ -299,10 +298,14 @@ class FakeModbusGripper:
             )
         else:
             self.device = _WordGripper(self.map, object_width_m, speed_m_s, open_width_m)
-        self._server: socket.socket | None = None
-        self._running = threading.Event()
-        self._threads: list[threading.Thread] = []
-        self._connections: list[socket.socket] = []
+        self._tcp = LoopbackServer(
+            "fake gripper",
+            self._serve,
+            configure=_read_timeout,
+            host=host,
+            port=port,
+            join_timeout_s=5.0,
+        )
 
     # -- what tests look at and set ---------------------------------------------------
 
@@ -334,36 +337,19 @@ class FakeModbusGripper:
     # -- lifecycle --------------------------------------------------------------------
 
     def start(self) -> FakeModbusGripper:
-        server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            server.bind((self.host, self.requested_port))
-        except OSError as exc:
-            server.close()
-            raise OSError(
-                f"the fake gripper did not start on {self.host}:{self.requested_port}: {exc}"
-            ) from exc
-        server.listen()
-        server.settimeout(0.05)
-        self._server = server
-        self._running.set()
-        self._spawn(self._accept_loop)
+        self._tcp.start()
         return self
 
     @property
+    def host(self) -> str:
+        return self._tcp.host
+
+    @property
     def port(self) -> int:
-        assert self._server is not None
-        return self._server.getsockname()[1]
+        return self._tcp.port
 
     def stop(self) -> None:
-        self._running.clear()
-        for thread in self._threads:
-            thread.join(5)
-        if self._server is not None:
-            self._server.close()
-        for connection in self._connections:
-            with contextlib.suppress(OSError):
-                connection.close()
+        self._tcp.stop()
 
     def __enter__(self) -> FakeModbusGripper:
         return self.start()
@@ -371,28 +357,10 @@ class FakeModbusGripper:
     def __exit__(self, *exc_info: object) -> None:
         self.stop()
 
-    def _spawn(self, target, *args) -> None:
-        thread = threading.Thread(target=target, args=args, name="fake-gripper", daemon=True)
-        self._threads.append(thread)
-        thread.start()
-
-    def _accept_loop(self) -> None:
-        assert self._server is not None
-        while self._running.is_set():
-            try:
-                connection, _ = self._server.accept()
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            connection.settimeout(0.05)
-            self._connections.append(connection)
-            self._spawn(self._serve, connection)
-
     def _serve(self, connection: socket.socket) -> None:
         buffer = b""
         with connection:
-            while self._running.is_set():
+            while self._tcp.running:
                 try:
                     chunk = connection.recv(512)
                 except TimeoutError:
@@ -510,3 +478,8 @@ class FakeModbusGripper:
             device.write(address, list(struct.unpack(f">{count}H", pdu[6:])))
             return struct.pack(">BHH", 16, address, count)
         return error(ILLEGAL_FUNCTION)
+
+
+def _read_timeout(connection: socket.socket) -> None:
+    """Reads return every 0.05 s: the serving loop sees a stop, and an RTU frame's end."""
+    connection.settimeout(0.05)

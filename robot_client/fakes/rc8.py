@@ -35,7 +35,6 @@ and end and each halt, so that a test can tell which came first.
 
 from __future__ import annotations
 
-import contextlib
 import re
 import socket
 import threading
@@ -65,6 +64,7 @@ from robot_client.drivers.bcap import (
     function_name,
     to_signed_hresult,
 )
+from robot_client.fakes.tcp import LoopbackServer
 
 PROVIDER = "CaoProv.DENSO.VRC"
 ROBOT_NAME = "Arm"
@@ -119,7 +119,10 @@ class Event:
 
 
 class FakeRC8:
-    """The fake controller; use as a context manager, or ``start()`` and ``stop()``."""
+    """The fake controller; use as a context manager, or ``start()`` and ``stop()``.
+
+    It listens on 127.0.0.1 at ``port``; 0 (the tests') takes a free one.
+    """
 
     def __init__(
         self,
@@ -127,6 +130,7 @@ class FakeRC8:
         pose: tuple[float, ...] = (350.0, 0.0, 450.0, 180.0, 0.0, 180.0, 5.0),
         variables: dict[str, Any] | None = None,
         cycle_s: float = 0.008,
+        port: int = 0,
     ):
         self.joints = list(joints)
         self.pose = list(pose)
@@ -157,10 +161,7 @@ class FakeRC8:
         self._next_handle = 1
         self._slave_epoch = 0.0
         self._lock = threading.RLock()
-        self._server: socket.socket | None = None
-        self._connections: list[socket.socket] = []
-        self._threads: list[threading.Thread] = []
-        self._running = threading.Event()
+        self._tcp = LoopbackServer("fake RC8", self._serve, configure=_no_delay, port=port)
 
     # lifecycle
     @property
@@ -169,31 +170,14 @@ class FakeRC8:
 
     @property
     def port(self) -> int:
-        if self._server is None:
-            raise RuntimeError("the fake RC8 is not started")
-        return self._server.getsockname()[1]
+        return self._tcp.port
 
     def start(self) -> FakeRC8:
-        server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        server.bind((self.host, 0))
-        server.listen()
-        server.settimeout(0.05)
-        self._server = server
-        self._running.set()
-        self._spawn(self._accept_loop)
+        self._tcp.start()
         return self
 
     def stop(self) -> None:
-        self._running.clear()
-        with self._lock:
-            for conn in self._connections:
-                _close(conn)
-            self._connections.clear()
-        for thread in self._threads:
-            thread.join(timeout=2.0)
-        if self._server is not None:
-            self._server.close()
+        self._tcp.stop()
 
     def __enter__(self) -> FakeRC8:
         return self.start()
@@ -237,29 +221,10 @@ class FakeRC8:
             return dict(self._handles)
 
     # serving
-    def _spawn(self, target: Any, *args: Any) -> None:
-        thread = threading.Thread(target=target, args=args, daemon=True, name="fake-rc8")
-        self._threads.append(thread)
-        thread.start()
-
-    def _accept_loop(self) -> None:
-        assert self._server is not None
-        while self._running.is_set():
-            try:
-                conn, _ = self._server.accept()
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            with self._lock:
-                self._connections.append(conn)
-            self._spawn(self._serve, conn)
-
     def _serve(self, conn: socket.socket) -> None:
         stream = PacketStream(conn)
         try:
-            while self._running.is_set():
+            while self._tcp.running:
                 request = stream.receive(None)
                 with self._lock:
                     if self._drop_countdown is not None:
@@ -278,11 +243,6 @@ class FakeRC8:
                 stream.send(self._answer(request))
         except BcapException:
             return  # the client went away or sent garbage: end this connection, as an RC8 does
-        finally:
-            with self._lock:
-                if conn in self._connections:
-                    self._connections.remove(conn)
-            _close(conn)
 
     def _answer(self, request: Packet) -> Packet:
         received = time.monotonic()
@@ -653,7 +613,5 @@ def _parse_pose(pose: Any) -> tuple[str, list[float]]:
     return kind, values
 
 
-def _close(conn: socket.socket) -> None:
-    with contextlib.suppress(OSError):
-        conn.shutdown(socket.SHUT_RDWR)
-    conn.close()
+def _no_delay(conn: socket.socket) -> None:
+    conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)

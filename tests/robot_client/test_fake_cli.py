@@ -33,13 +33,14 @@ def test_bad_options_exit_2_with_the_reason(capsys, argv, message):
     assert message in capsys.readouterr().err
 
 
-def test_a_port_in_use_is_said(capsys):
+@pytest.mark.parametrize("kind, what", [("rc8", "fake RC8"), ("gripper", "fake gripper")])
+def test_a_port_in_use_is_said(capsys, kind, what):
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
-        assert main(["fake", "rc8", "--port", str(port)]) == 2
-    assert "error:" in capsys.readouterr().err
+        assert main(["fake", kind, "--port", str(port)]) == 2
+    assert f"error: the {what} did not start on 127.0.0.1:{port}: " in capsys.readouterr().err
 
 
 def test_the_defaults_are_the_example_cells_ports():
