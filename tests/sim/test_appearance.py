@@ -2,14 +2,30 @@
 
 import numpy as np
 
-from robot_client.sim.appearance import TABLE_TEXEL_M, _add_clutter, _add_objects_against_garment
+from robot_client.sim.appearance import DEFAULT_RANGES, TABLE_TEXEL_M
+from robot_client.sim.appearance.clutter import add_clutter, add_objects_against_garment
+
+R = DEFAULT_RANGES
+
+
+def _against_garment(tex: np.ndarray, seed: int) -> None:
+    add_objects_against_garment(
+        tex,
+        np.random.default_rng(seed),
+        (-1.0, -1.0),
+        TABLE_TEXEL_M,
+        (0.0, 0.0),
+        R.against_garment,
+        R.clutter.cable_px,
+        R.tangle,
+    )
 
 
 def _painted(seed: int, centre=(0.0, 0.0)) -> np.ndarray:
     origin = (-1.0, -1.0)
     size = round(2.0 / TABLE_TEXEL_M) + 1
     tex = np.full((size, size, 3), 0.8, np.float32)
-    _add_clutter(tex, np.random.default_rng(seed), origin, centre)
+    add_clutter(tex, np.random.default_rng(seed), origin, TABLE_TEXEL_M, centre, R.clutter)
     return np.abs(tex - 0.8).max(axis=2) > 1e-3
 
 
@@ -37,12 +53,12 @@ def test_clutter_is_deterministic_for_a_seed():
 
 
 def test_some_tables_have_a_dark_object_against_the_garment():
-    origin, size = (-1.0, -1.0), round(2.0 / TABLE_TEXEL_M) + 1
+    size = round(2.0 / TABLE_TEXEL_M) + 1
     d = _distances(size)
     near = 0
     for seed in range(20):
         tex = np.full((size, size, 3), 0.8, np.float32)
-        _add_objects_against_garment(tex, np.random.default_rng(seed), origin, (0.0, 0.0))
+        _against_garment(tex, seed)
         painted = np.abs(tex - 0.8).max(axis=2) > 1e-3
         if painted.any():
             near += 1
@@ -54,12 +70,12 @@ def test_some_tables_have_a_dark_object_against_the_garment():
 
 
 def test_some_objects_against_the_garment_have_a_tangle_of_light_cables():
-    origin, size = (-1.0, -1.0), round(2.0 / TABLE_TEXEL_M) + 1
+    size = round(2.0 / TABLE_TEXEL_M) + 1
     d = _distances(size)
     tangles = objects = 0
     for seed in range(40):
         tex = np.full((size, size, 3), 0.5, np.float32)  # a darker table than the cables
-        _add_objects_against_garment(tex, np.random.default_rng(seed), origin, (0.0, 0.0))
+        _against_garment(tex, seed)
         objects += bool((tex.max(axis=2) < 0.3).any())
         light = tex.min(axis=2) > 0.52
         if light.any():
