@@ -52,6 +52,23 @@ def rtu_frame(unit: int, pdu: bytes) -> bytes:
     return body + struct.pack("<H", crc16(body))
 
 
+def move_fingers(
+    position: float, target: float, step: float, object_count: float | None
+) -> tuple[float, bool, bool]:
+    """One step of the word layout's fingers, in position counts: (position, moving, holding).
+
+    The fingers go toward ``target`` by at most ``step``; closing (toward fewer counts) on
+    an object at ``object_count`` short of the target, they stop there and hold.
+    """
+    stop_at = target
+    closing = target < position
+    if closing and object_count is not None:
+        stop_at = max(target, object_count)
+    if abs(stop_at - position) <= step:
+        return stop_at, False, closing and stop_at > target
+    return position + (step if stop_at > position else -step), True, False
+
+
 class _WordGripper:
     """The word layout: a move command starts a motion; status bits done, holding, fault."""
 
@@ -99,17 +116,13 @@ class _WordGripper:
         dt, self._last = now - self._last, now
         m = self.map
         if self._moving:
-            step = self.speed_counts_s * dt
-            stop_at = self._target
-            closing = self._target < self._position
-            if closing and self.object_width_m is not None:
-                stop_at = max(self._target, self.object_width_m * m.position_counts_per_m)
-            if abs(stop_at - self._position) <= step:
-                self._position = stop_at
-                self._moving = False
-                self._holding = closing and stop_at > self._target
-            else:
-                self._position += step if stop_at > self._position else -step
+            width = self.object_width_m
+            self._position, self._moving, self._holding = move_fingers(
+                self._position,
+                self._target,
+                self.speed_counts_s * dt,
+                None if width is None else width * m.position_counts_per_m,
+            )
         bits = m.status_bits
         word = (not self._moving) << bits.done
         word |= self._holding << bits.holding

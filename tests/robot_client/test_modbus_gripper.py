@@ -25,7 +25,7 @@ from robot_client.drivers.modbus_gripper import (
     ModbusGripperConfig,
     WordMap,
 )
-from robot_client.fakes.gripper import FakeModbusGripper
+from robot_client.fakes.gripper import FakeModbusGripper, move_fingers
 
 COUNTS_PER_M = 1e4
 # A map unlike the defaults, to show that the driver follows the configuration.
@@ -35,7 +35,8 @@ BITS = GripperStatusBits(done=3, holding=7, fault=15)
 
 class GripperPeer:
     """A gripper on a real Modbus TCP socket: the fingers move toward the target at a
-    fixed speed, stop on an object narrower than the target and then report holding."""
+    fixed speed, stop on an object narrower than the target and then report holding (the
+    fake's ``move_fingers``; the Modbus server side is pymodbus')."""
 
     def __init__(
         self,
@@ -112,17 +113,13 @@ class GripperPeer:
             self.forces.append(registers[reg["force"]])
             self._moving, self._holding = True, False
         if self._moving:
-            step = self.speed_counts_s * dt
-            stop_at = self._target
-            closing = self._target < self._position
-            if closing and self.object_width_m is not None:
-                stop_at = max(self._target, self.object_width_m * COUNTS_PER_M)
-            if abs(stop_at - self._position) <= step:
-                self._position = stop_at
-                self._moving = False
-                self._holding = closing and stop_at > self._target
-            else:
-                self._position += step if stop_at > self._position else -step
+            width = self.object_width_m
+            self._position, self._moving, self._holding = move_fingers(
+                self._position,
+                self._target,
+                self.speed_counts_s * dt,
+                None if width is None else width * COUNTS_PER_M,
+            )
         word = (not self._moving) << self.bits.done
         word |= self._holding << self.bits.holding
         word |= self.fault << self.bits.fault
