@@ -53,7 +53,7 @@ def main() -> None:
 
     from fastapi.testclient import TestClient
 
-    import service.api.routes.grasp as grasp
+    import service.grasp.service as grasp
     from service.api.app import create_app
     from service.settings import Settings
 
@@ -72,11 +72,8 @@ def main() -> None:
     def recording(candidates, offered, placed_on=None, reach=float("inf")):
         """``grasp.on_cloth``, noting each candidate's reach on the last run."""
         if state["record"] and placed_on is not None:
-            points = [
-                ("segment", (s["x1"] + s["x2"]) / 2, (s["y1"] + s["y2"]) / 2)
-                for s in candidates["segments"]
-            ]
-            points += [("crossing", c["x"], c["y"]) for c in candidates["crossings"]]
+            points = [("segment", *s.point) for s in candidates.segments]
+            points += [("crossing", *c.point) for c in candidates.crossings]
             seen.extend(
                 (kind, placed_on.reach(x, y), off_mask(x, y))
                 for kind, x, y in points

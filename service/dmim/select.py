@@ -39,13 +39,14 @@ type order.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from service.dmim.matrix import MatrixEntry
 from service.dmim.types import CROSSING_TYPES, DM_INDEX, DM_TYPES, Csst, all_cssts, dm_type
+from sis_contract.candidates import CrossingCandidate, SegmentCandidate
 
 MIN_PAIR_SEPARATION_PX = 64.0
 """The closest two grasp points of a pair may be, in image pixels. The cell's arms keep
@@ -95,21 +96,19 @@ def default_order() -> list[Csst]:
 _DEFAULT_RANK = {c: i for i, c in enumerate(default_order())}
 
 
-def candidates_from(segments: list[dict], crossings: list[dict]) -> list[Candidate]:
-    """Map detector output to grasp candidates (midpoints and box centres)."""
+def candidates_from(
+    segments: Sequence[SegmentCandidate], crossings: Sequence[CrossingCandidate]
+) -> list[Candidate]:
+    """The grasp candidates of the SFEM's segments and crossings (``sis_contract.candidates``):
+    each one's grasp point (a segment's midpoint, a crossing's box centre) and its
+    decision-matrix type (``inward`` counts as ``dotted``)."""
     out: list[Candidate] = []
     for i, s in enumerate(segments):
-        out.append(
-            Candidate(
-                dm_type(s["type"]),
-                (float(s["x1"]) + float(s["x2"])) / 2.0,
-                (float(s["y1"]) + float(s["y2"])) / 2.0,
-                "segment",
-                i,
-            )
-        )
+        x, y = s.point
+        out.append(Candidate(dm_type(s.type), x, y, "segment", i))
     for i, c in enumerate(crossings):
-        out.append(Candidate(dm_type(c["type"]), float(c["x"]), float(c["y"]), "crossing", i))
+        x, y = c.point
+        out.append(Candidate(dm_type(c.type), x, y, "crossing", i))
     return out
 
 

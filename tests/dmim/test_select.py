@@ -18,6 +18,7 @@ from service.dmim.select import (
     select_ucb,
 )
 from service.dmim.types import UnknownTypeError, all_cssts, canonical_csst
+from sis_contract.candidates import CrossingCandidate, SegmentCandidate
 
 
 def c(t, x, y, i=0):
@@ -26,8 +27,8 @@ def c(t, x, y, i=0):
 
 def test_grasp_points_are_midpoints_and_box_centres():
     cands = candidates_from(
-        [{"type": "inward", "x1": 0, "y1": 0, "x2": 10, "y2": 20}],
-        [{"type": "neck_point", "x": 5, "y": 6, "w": 4, "h": 4}],
+        [SegmentCandidate("inward", None, 0.0, 0.0, 10.0, 20.0)],
+        [CrossingCandidate("neck_point", 5.0, 6.0, 4.0, 4.0)],
     )
     assert [(k.dm_type, k.x, k.y) for k in cands] == [
         ("dotted", 5.0, 10.0),
@@ -36,8 +37,19 @@ def test_grasp_points_are_midpoints_and_box_centres():
 
 
 def test_unknown_type_is_refused():
-    with pytest.raises(UnknownTypeError):
-        candidates_from([{"type": "zipper", "x1": 0, "y1": 0, "x2": 1, "y2": 1}], [])
+    with pytest.raises(UnknownTypeError, match="unknown seam type 'zipper'"):
+        SegmentCandidate("zipper", None, 0.0, 0.0, 1.0, 1.0)
+    with pytest.raises(UnknownTypeError, match="unknown crossing type 'solid'"):
+        CrossingCandidate("solid", 0.0, 0.0)
+    with pytest.raises(UnknownTypeError, match="unknown orientation 'sideways'"):
+        SegmentCandidate("solid", "sideways", 0.0, 0.0, 1.0, 1.0)
+
+
+def test_a_candidate_off_the_image_plane_is_refused():
+    with pytest.raises(ValueError, match="x2 must be a finite number"):
+        SegmentCandidate("solid", None, 0.0, 0.0, float("nan"), 1.0)
+    with pytest.raises(ValueError, match="y must be a finite number"):
+        CrossingCandidate("shoulder", 0.0, float("inf"))
 
 
 def test_same_type_pair_needs_two():

@@ -151,7 +151,8 @@ def _shirt_with_cables_at_its_corner() -> np.ndarray:
 
 
 def test_seams_on_cables_joined_to_the_shirt_are_not_offered():
-    from service.api.routes.grasp import on_cloth, placement_maps
+    from service.grasp.candidates import offered as typed
+    from service.grasp.candidates import on_cloth, placement_maps
 
     offered = _prob_map(_shirt_with_cables_at_its_corner(), 0.95)
     sure = placement_maps(offered, 0.99)[0]
@@ -163,16 +164,16 @@ def test_seams_on_cables_joined_to_the_shirt_are_not_offered():
     def seg(x: float, y: float) -> dict:
         return {"type": "dotted", "x1": x - 3, "y1": y, "x2": x + 3, "y2": y}
 
-    candidates = {
-        "segments": [seg(*on_cables), seg(*on_outline)],
-        "crossings": [
+    candidates = typed(
+        [seg(*on_cables), seg(*on_outline)],
+        [
             {"type": "shoulder", "x": on_cables[0], "y": on_cables[1]},
             {"type": "shoulder", "x": on_outline[0], "y": on_outline[1]},
         ],
-    }
+    )
     kept = on_cloth(candidates, offered, sure, REACH_CELLS)
-    assert kept["segments"] == [seg(*on_outline)]
-    assert [(c["x"], c["y"]) for c in kept["crossings"]] == [on_outline]
+    assert kept.segments == typed([seg(*on_outline)], []).segments
+    assert [c.point for c in kept.crossings] == [on_outline]
     assert on_cloth(candidates, offered) == candidates  # the garment map alone keeps both
 
 
@@ -184,7 +185,7 @@ def test_near_is_the_gate_two_cells_around_the_map():
 
 
 def test_grasp_candidates_off_the_cloth_are_not_offered_to_dmim():
-    from service.api.routes.grasp import on_cloth
+    from service.grasp.candidates import offered, on_cloth
 
     garment = _map(_square())
     xi, yi = garment.point_of(16, 16)  # on the shirt
@@ -192,17 +193,14 @@ def test_grasp_candidates_off_the_cloth_are_not_offered_to_dmim():
     seg = {"type": "solid", "x1": xi - 4, "y1": yi, "x2": xi + 4, "y2": yi}
     off = {"type": "solid", "x1": xo - 4, "y1": yo, "x2": xo + 4, "y2": yo}
     kept = on_cloth(
-        {
-            "segments": [seg, off],
-            "crossings": [
-                {"type": "shoulder", "x": xi, "y": yi},
-                {"type": "shoulder", "x": xo, "y": yo},
-            ],
-        },
+        offered(
+            [seg, off],
+            [{"type": "shoulder", "x": xi, "y": yi}, {"type": "shoulder", "x": xo, "y": yo}],
+        ),
         garment,
     )
-    assert kept["segments"] == [seg]
-    assert [(c["x"], c["y"]) for c in kept["crossings"]] == [(xi, yi)]
+    assert kept.segments == offered([seg], []).segments
+    assert [c.point for c in kept.crossings] == [(xi, yi)]
 
 
 @pytest.mark.parametrize("value", [0.0, 1.0, 1.5, -0.2])
@@ -233,7 +231,7 @@ def _shirt_with_a_strip_against_it() -> np.ndarray:
 
 
 def test_clutter_against_the_shirt_is_offered_but_the_points_are_placed_on_the_shirt():
-    from service.api.routes.grasp import placement_maps
+    from service.grasp.candidates import placement_maps
 
     offered = _prob_map(_shirt_with_a_strip_against_it(), 0.95)
     on_strip = offered.point_of(5, 27)
@@ -250,7 +248,7 @@ def test_clutter_against_the_shirt_is_offered_but_the_points_are_placed_on_the_s
 
 
 def test_a_map_with_no_sure_cloth_is_placed_on_as_it_was():
-    from service.api.routes.grasp import placement_maps
+    from service.grasp.candidates import placement_maps
 
     prob = np.full((32, 32), 0.01)
     prob[8:24, 8:24] = 0.97  # a garment the head barely sees
@@ -279,8 +277,8 @@ def test_a_place_threshold_under_the_candidates_threshold_is_refused(tmp_path):
 
 
 def test_the_grasp_fields_follow_the_placement_maps_one_at_a_time():
-    from service.api.grasp_field import grasp_fields
-    from service.api.routes.grasp import placement_maps
+    from service.grasp.candidates import placement_maps
+    from service.grasp.field import grasp_fields
     from service.settings import Settings
 
     prob = np.full((32, 32), 0.01)

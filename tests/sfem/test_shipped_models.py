@@ -12,8 +12,8 @@ from fastapi.testclient import TestClient
 from PIL import Image
 
 from service.api.app import create_app
-from service.api.grasp_field import grasp_fields
-from service.api.routes.grasp import placement_maps
+from service.grasp.candidates import placement_maps
+from service.grasp.field import grasp_fields
 from service.resources import models_dir
 from service.settings import Settings
 from service.sfem.dense import DenseModelCard

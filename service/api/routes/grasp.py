@@ -14,18 +14,17 @@ from starlette.datastructures import FormData
 from service.api.coverage_service import background as cell_background
 from service.api.deps import WriteRole, in_session
 from service.api.forms import UPLOAD_REFUSALS, image_field, refusals, text_field
-from service.api.grasp_field import grasp_fields
 from service.api.perception import decode_upload, detect_for_policy, read_upload, text_fields
 from service.api.problems import Problem, validation_problem
 from service.api.routes.reach import stored_reach
-from service.api.schemas import SEED_MAX, Candidates, GraspRequest, GraspResponse, Point
+from service.api.schemas import SEED_MAX, Candidates, GraspRequest, GraspResponse
+from service.coverage.segmentation import CoverageInputError
 from service.db import store
-from service.dmim.baselines import MASK_POLICIES, mask_pair
-from service.dmim.placement import GraspField, placed_candidates
-from service.dmim.policies import SERVED_POLICIES, matrix_sources, uses_seam_lines
-from service.dmim.select import NoCandidatePair, candidates_from, select_for_policy
+from service.dmim.select import NoCandidatePair
+from service.grasp.candidates import Offered, offered
+from service.grasp.service import Choice, candidates_on_cloth, choose, mask_decision
 from service.imageio import DecodedImage
-from sis_contract.reach import CellReach
+from sis_contract.policies import MASK_POLICIES, SERVED_POLICIES
 
 router = APIRouter(tags=["perception and decision"])
 
@@ -69,79 +68,39 @@ GRASP_REFUSALS = {
 }
 
 
-def decide(
-    session,
-    policy: str,
-    candidates: dict,
-    seed: int | None,
-    attribution: str,
-    field: GraspField | None = None,
-    reach: CellReach | None = None,
-) -> tuple[dict, dict]:
-    """Run DMIM on candidates for a policy (its rules: ``service.dmim.policies`` and
-    ``select_for_policy``); returns the response fields and the timing. Given ``field``, the
-    candidates are first moved onto its graspable pixels (``placed_candidates``; ``moved_px``
-    says how far the chosen two moved); given ``reach``, only pairs the cell can execute
-    are offered."""
-    t0 = time.perf_counter()
-    matrix = store.matrix_entries(session, attribution, matrix_sources(policy))
-    version = store.matrix_version(session)
-    segments = candidates["segments"] if uses_seam_lines(policy) else []
-    pool = candidates_from(segments, candidates["crossings"])
-    moved: dict[tuple[str, int], float] = {}
-    if field is not None:
-        pool, moved = placed_candidates(pool, field)
-    executable = None if reach is None else reach.executable
-    try:
-        selection = select_for_policy(policy, pool, matrix, seed, executable=executable)
-    except NoCandidatePair as exc:
-        raise Problem(422, "No candidate pair", str(exc), "no-candidate-pair") from None
-    fields = {
-        "left": Point(x=selection.left.x, y=selection.left.y),
-        "right": Point(x=selection.right.x, y=selection.right.y),
-        "csst": selection.csst,
-        "score": selection.score,
-        "trials": selection.trials,
-        "policy": policy,
-        "matrix_version": version,
-    }
-    if field is not None:
-        fields["moved_px"] = {
-            side: round(moved[(c.kind, c.index)], 2)
-            for side, c in (("left", selection.left), ("right", selection.right))
-        }
-    return fields, {"dmim": (time.perf_counter() - t0) * 1000.0}
+def refused(exc: Exception) -> Problem:
+    """The answer to a decision the grasp service refused: no pair, or an unusable image."""
+    if isinstance(exc, NoCandidatePair):
+        return Problem(422, "No candidate pair", str(exc), "no-candidate-pair")
+    return Problem(422, "Unusable image", str(exc), "unusable-image")
 
 
-def mask_decision(
-    settings,
-    policy: str,
-    image: np.ndarray,
-    background: np.ndarray | None,
-    seed: int | None,
-    reach: CellReach | None = None,
-) -> tuple[dict, dict]:
-    """A mask baseline's pair (``service.dmim.baselines``) on the graspable part of the
-    garment mask of the image (``grasp_field``: segmented against the cell's empty-table
-    background when it has one of this size, the gripper's half-width inside it, within the
-    cell's ``reach``), a pair the cell can execute when it registered its reach."""
-    t0 = time.perf_counter()
-    field = next(grasp_fields(settings, image, background, reach))
-    t1 = time.perf_counter()
-    try:
-        pair = mask_pair(policy, field.graspable, seed, None if reach is None else reach.executable)
-    except NoCandidatePair as exc:
-        raise Problem(422, "No candidate pair", str(exc), "no-candidate-pair") from None
-    fields = {
-        "left": Point(x=pair.left[0], y=pair.left[1]),
-        "right": Point(x=pair.right[0], y=pair.right[1]),
-        "csst": None,
-        "score": None,
-        "trials": 0,
-        "policy": policy,
-    }
-    timing = {"segmentation": (t1 - t0) * 1000.0, "dmim": (time.perf_counter() - t1) * 1000.0}
-    return fields, timing
+def answer(
+    choice: Choice,
+    candidates: Offered | None,
+    timing: dict[str, float],
+    start: float,
+    orientation: int | None,
+) -> GraspResponse:
+    """The response of a choice: the candidates it was made among (none for a mask
+    baseline), the timing of each stage and of the whole request."""
+    return GraspResponse(
+        left=choice.left,
+        right=choice.right,
+        csst=choice.csst,
+        score=choice.score,
+        trials=choice.trials,
+        policy=choice.policy,
+        matrix_version=choice.matrix_version,
+        candidates={} if candidates is None else candidates.as_json(),
+        timing_ms={
+            **timing,
+            **choice.timing_ms,
+            "total": (time.perf_counter() - start) * 1000.0,
+        },
+        moved_px=choice.moved_px,
+        exif_orientation=orientation,
+    )
 
 
 @router.post(
@@ -173,7 +132,7 @@ async def grasp(request: Request) -> GraspResponse:
             body = await run_in_threadpool(GraspRequest.model_validate_json, raw)
         except ValidationError as exc:
             raise validation_problem(exc.errors()) from None
-        candidates = body.candidates.model_dump()
+        candidates = offered(**body.candidates.model_dump())
         policy, seed, garment_id, cell = body.policy, body.seed, body.garment_id, body.cell
         orientation = None
         timing: dict[str, float] = {}
@@ -207,15 +166,14 @@ async def grasp(request: Request) -> GraspResponse:
                 )
 
             background, version, reach = await in_session(request, mask_inputs)
-            fields, timing = await run_in_threadpool(
-                mask_decision, settings, policy, decoded.pixels, background, seed, reach
-            )
-            fields["matrix_version"] = version
+            try:
+                choice = await run_in_threadpool(
+                    mask_decision, settings, policy, pixels, background, seed, reach, version
+                )
+            except (NoCandidatePair, CoverageInputError) as exc:
+                raise refused(exc) from None
             request.app.state.metrics.grasps.labels(policy).inc()
-            timing["total"] = (time.perf_counter() - start) * 1000.0
-            return GraspResponse(
-                **fields, candidates={}, timing_ms=timing, exif_orientation=orientation
-            )
+            return answer(choice, None, {}, start, orientation)
         candidates, timing, maps = detected
     else:
         raise Problem(
@@ -224,35 +182,21 @@ async def grasp(request: Request) -> GraspResponse:
             "send multipart/form-data with an 'image' field, or application/json with 'candidates'",
             "unsupported-media-type",
         )
-    attribution = request.app.state.settings.default_attribution
     settings = request.app.state.settings
 
-    def decide_and_place(session) -> tuple[dict, dict]:
+    def choose_in_session(session) -> Choice:
+        # the stored inputs, then the array work in the same worker thread
         known_garment(session, garment_id)
         reach = stored_reach(session, cell)
-        if pixels is None:
-            return decide(session, policy, candidates, seed, attribution, None, reach)
-        # array work, in the same worker thread: the sure map's field first, the offered
-        # map's when the sure cloth holds no pair (a garment the head is sure of in a patch)
-        background = cell_background(session, settings, cell)
-        fields = grasp_fields(settings, pixels, background, reach, maps or ())
-        refused: Problem | None = None
-        for field in fields:
-            try:
-                return decide(session, policy, candidates, seed, attribution, field, reach)
-            except Problem as exc:
-                if exc.kind != "no-candidate-pair":
-                    raise
-                refused = refused or exc
-        assert refused is not None  # grasp_fields yields at least one field
-        raise refused
+        background = None if pixels is None else cell_background(session, settings, cell)
+        return choose(session, settings, policy, candidates, seed, pixels, background, reach, maps)
 
-    fields, decision_timing = await in_session(request, decide_and_place)
+    try:
+        choice = await in_session(request, choose_in_session)
+    except (NoCandidatePair, CoverageInputError) as exc:
+        raise refused(exc) from None
     request.app.state.metrics.grasps.labels(policy).inc()
-    timing = {**timing, **decision_timing, "total": (time.perf_counter() - start) * 1000.0}
-    return GraspResponse(
-        **fields, candidates=candidates, timing_ms=timing, exif_orientation=orientation
-    )
+    return answer(choice, candidates, timing, start, orientation)
 
 
 def known_garment(session, garment_id: str | None) -> None:
@@ -265,11 +209,9 @@ def analyse_upload(
     request: Request, data: bytes, form: FormData
 ) -> tuple[str, int | None, str | None, str | None, DecodedImage, Any]:
     """The CPU part of an image request, in a worker thread: the image decoded, the form's
-    fields checked (policy, seed, cell, garment_id), and for a detector policy the candidates (those on
-    the garment map at ``grasp_garment_threshold`` and within reach of the cloth the points
-    are placed on: ``on_cloth``), the timing and the maps the points are
-    placed on (``placement_maps``; None without a garment head); None in their place for a
-    mask policy."""
+    fields checked (policy, seed, cell, garment_id), and for a detector policy the typed
+    candidates, the timing and the maps the points are placed on
+    (``service.grasp.service.candidates_on_cloth``); None in their place for a mask policy."""
     settings = request.app.state.settings
     decoded = decode_upload(data, settings.max_image_pixels)
     values = text_fields(form, ("policy", "cell", "garment_id", "seed", "candidates"))
@@ -298,13 +240,9 @@ def analyse_upload(
             given = Candidates.model_validate_json(values["candidates"])
         except ValidationError as exc:
             raise validation_problem(exc.errors()) from None
-        return policy, seed, cell, garment_id, decoded, (given.model_dump(), {}, None)
-    candidates, timing, garment = detect_for_policy(request, decoded.pixels, policy)
-    maps: tuple | None = None
-    if garment is not None:
-        offered = garment.at(settings.grasp_garment_threshold)
-        maps = placement_maps(offered, settings.grasp_place_threshold)
-        candidates = on_cloth(candidates, offered, maps[0], settings.grasp_reach_cells)
+        return policy, seed, cell, garment_id, decoded, (offered(**given.model_dump()), {}, None)
+    detected, timing, garment = detect_for_policy(request, decoded.pixels, policy)
+    candidates, maps = candidates_on_cloth(settings, detected, garment)
     return policy, seed, cell, garment_id, decoded, (candidates, timing, maps)
 
 

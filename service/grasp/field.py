@@ -7,21 +7,18 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from service.api.problems import Problem
-from service.coverage.segmentation import CoverageInputError, segment_garment
+from service.coverage.segmentation import segment_garment
 from service.dmim.placement import GraspField, inset_px
 from service.settings import Settings
 from sis_contract.reach import CellReach
 
 
 def segmentation(image: np.ndarray, background: np.ndarray | None) -> np.ndarray:
-    """The garment mask of ``image``, against ``background`` when it is of this camera."""
+    """The garment mask of ``image``, against ``background`` when it is of this camera; an
+    image the segmentation cannot read is its ``CoverageInputError``."""
     if background is not None and background.shape != image.shape:
         background = None  # not this camera's background (another resolution): the image alone
-    try:
-        return segment_garment(image, background)
-    except CoverageInputError as exc:
-        raise Problem(422, "Unusable image", str(exc), "unusable-image") from None
+    return segment_garment(image, background)
 
 
 def grasp_fields(

@@ -1,0 +1,86 @@
+"""The grasp service's candidates (service/grasp/candidates.py): the SFEM's dicts and a
+request's JSON candidates become the contract's typed candidates in one function, and the
+response echoes them as they came."""
+
+from __future__ import annotations
+
+import pytest
+
+from service.dmim.select import candidates_from
+from service.grasp.candidates import Offered, offered
+from sis_contract.api import Candidates
+from sis_contract.candidates import CrossingCandidate, SegmentCandidate
+from sis_contract.vocabulary import UnknownTypeError
+
+# What SeamPipeline.detect returns for one image (service/sfem/inference.py, SeamResult)
+DETECTED = {
+    "segments": [
+        {
+            "type": "inward",
+            "orientation": "up_diagonal",
+            "x1": 103.66950003889828,
+            "y1": 79.04754990426959,
+            "x2": 97.77436576954048,
+            "y2": 80.63752501497348,
+            "confidence": 0.9802611653383384,
+        }
+    ],
+    "crossings": [
+        {
+            "type": "neck_point",
+            "x": 111.80829451949901,
+            "y": 106.29026368423217,
+            "w": 14.242339521576321,
+            "h": 14.242339521576321,
+            "confidence": 0.3514701695376403,
+        }
+    ],
+}
+
+
+def test_the_detectors_candidates_come_back_as_they_were_found():
+    typed = offered(DETECTED["segments"], DETECTED["crossings"])
+    assert typed.segments == (SegmentCandidate(**DETECTED["segments"][0]),)
+    assert typed.crossings == (CrossingCandidate(**DETECTED["crossings"][0]),)
+    echo = typed.as_json()
+    assert echo == DETECTED
+    assert [list(s) for s in echo["segments"]] == [list(s) for s in DETECTED["segments"]]
+    assert [list(c) for c in echo["crossings"]] == [list(c) for c in DETECTED["crossings"]]
+
+
+def test_a_json_body_gets_its_defaults_and_the_same_echo():
+    body = Candidates.model_validate(
+        {
+            "segments": [{"type": "solid", "x1": 0, "y1": 0, "x2": 10, "y2": 20}],
+            "crossings": [{"type": "shoulder", "x": 5, "y": 6}],
+        }
+    )
+    typed = offered(**body.model_dump())
+    assert typed.as_json() == body.model_dump()
+    assert typed.segments[0].orientation is None and typed.crossings[0].w == 0.0
+
+
+def test_the_grasp_points_are_those_dmim_selects_among():
+    typed = offered(DETECTED["segments"], DETECTED["crossings"])
+    segment, crossing = candidates_from(typed.segments, typed.crossings)
+    s = DETECTED["segments"][0]
+    assert (segment.dm_type, segment.x, segment.y) == (
+        "dotted",
+        (s["x1"] + s["x2"]) / 2.0,
+        (s["y1"] + s["y2"]) / 2.0,
+    )
+    assert (crossing.dm_type, crossing.x, crossing.y) == (
+        "neck_point",
+        111.80829451949901,
+        106.29026368423217,
+    )
+
+
+def test_an_unknown_type_from_a_detector_is_named():
+    with pytest.raises(UnknownTypeError, match="unknown crossing type 'collar'"):
+        offered([], [{"type": "collar", "x": 1.0, "y": 2.0}])
+
+
+def test_no_candidates_is_an_empty_offer():
+    assert offered([], []) == Offered()
+    assert Offered().as_json() == {"segments": [], "crossings": []}
