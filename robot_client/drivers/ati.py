@@ -35,7 +35,14 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from robot_client.devices import Wrench
 
@@ -384,18 +391,15 @@ class AtiSensorConfig(BaseModel):
         3, ge=1, description="Records to wait for after a bias, so that read() sees it applied"
     )
 
-    @field_validator("force_unit")
+    @field_validator("force_unit", "torque_unit")
     @classmethod
-    def _known_force_unit(cls, unit: str) -> str:
-        if unit not in FORCE_UNITS:
-            raise ValueError(f"unknown force unit {unit!r}; one of {', '.join(FORCE_UNITS)}")
-        return unit
-
-    @field_validator("torque_unit")
-    @classmethod
-    def _known_torque_unit(cls, unit: str) -> str:
-        if unit not in TORQUE_UNITS:
-            raise ValueError(f"unknown torque unit {unit!r}; one of {', '.join(TORQUE_UNITS)}")
+    def _known_unit(cls, unit: str, info: ValidationInfo) -> str:
+        if info.field_name == "force_unit":
+            what, table = "force", FORCE_UNITS
+        else:
+            what, table = "torque", TORQUE_UNITS
+        if unit not in table:
+            raise ValueError(f"unknown {what} unit {unit!r}; one of {', '.join(table)}")
         return unit
 
     @model_validator(mode="after")

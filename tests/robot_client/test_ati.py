@@ -286,8 +286,10 @@ def test_config_rejects_impossible_values():
         AtiSensorConfig(host="127.0.0.1", counts_per_forse=1e6)
     with pytest.raises(ValueError, match="needs counts_per_force and counts_per_torque"):
         AtiSensorConfig(host="127.0.0.1", calibration="config", counts_per_force=1e6)
-    with pytest.raises(ValueError, match="unknown force unit 'newton'"):
+    with pytest.raises(ValueError, match="unknown force unit 'newton'; one of N, kN"):
         AtiSensorConfig(host="127.0.0.1", force_unit="newton")
+    with pytest.raises(ValueError, match="unknown torque unit 'Nmm2'; one of Nm, N-m"):
+        AtiSensorConfig(host="127.0.0.1", torque_unit="Nmm2")
     defaults = AtiSensorConfig(host="192.168.1.1")
     assert (defaults.port, defaults.http_port, defaults.calibration) == (49152, 80, "sensor")
 
