@@ -119,7 +119,7 @@ def ranked_pairs(
     execute), most distant first; each ordered left to right by (x, y)."""
     a = [p for p in points if p.dm_type == csst[0]]
     b = [p for p in points if p.dm_type == csst[1]]
-    scored = []
+    scored: list[tuple[float, int, tuple[Point, Point]]] = []
     for i, p in enumerate(a):
         for j, q in enumerate(b):
             if csst[0] == csst[1] and j <= i:
@@ -217,7 +217,7 @@ def demonstrate(task: dict) -> dict:
         TrialCreate,
     )
 
-    csst = tuple(task["csst"])
+    csst: tuple[str, str] = (task["csst"][0], task["csst"][1])
     config = load_cell_config(Path(task["cell"]))
     trial_params = config.primitives.trial.model_copy(update={"max_steps": task["steps"]})
     params = config.primitives.model_copy(update={"trial": trial_params})
@@ -229,7 +229,8 @@ def demonstrate(task: dict) -> dict:
     outbox = Outbox(outbox_path)
     try:
         cell = build_cell(config)
-        if cell.ground_truth is None:
+        ground_truth = cell.ground_truth
+        if ground_truth is None:
             raise ValueError("scripted demonstrations need the simulated cell's ground truth")
         runner = EpisodeRunner(
             cell, client, outbox, garment_id=task["garment_id"], params=params, seed=task["seed"]
@@ -241,7 +242,7 @@ def demonstrate(task: dict) -> dict:
                 return placed_pair(client, image, cell.name, task["garment_id"], pair)
 
             def visible() -> tuple[Point, Point] | None:
-                points = ground_truth_points(cell.ground_truth())
+                points = ground_truth_points(ground_truth())
                 return first_placed(ranked_pairs(points, csst, reach), place)
 
             try:
@@ -267,8 +268,9 @@ def demonstrate(task: dict) -> dict:
                             garment_id=task["garment_id"], max_steps=task["steps"])
             )  # fmt: skip
             record["trial_id"] = trial_id
-            flattened_early, choice = False, (csst, *pair)
-            ncovs = []
+            flattened_early = False
+            choice: tuple[tuple[str, str], Point, Point] | None = (csst, pair[0], pair[1])
+            ncovs: list[float] = []
             for index in range(1, task["steps"] + 1):
                 if choice is None:
                     outbox.post_step(
@@ -278,8 +280,7 @@ def demonstrate(task: dict) -> dict:
                 kind, p, q = choice
                 outcome = cell.grasp_and_fling((p.x, p.y), (q.x, q.y))
                 image = cell.capture()
-                coverage = runner._coverage(image)
-                ncov = coverage.ncov
+                coverage, ncov = runner._measure(image)
                 ncovs.append(ncov)
                 outbox.post_step(
                     trial_id,
@@ -293,7 +294,7 @@ def demonstrate(task: dict) -> dict:
                 if ncov >= params.trial.flattened_ncov:
                     flattened_early = index < task["steps"]
                     break
-                choice = demonstrator_choice(ground_truth_points(cell.ground_truth()), reach, place)
+                choice = demonstrator_choice(ground_truth_points(ground_truth()), reach, place)
             outbox.close_trial(trial_id, TrialClose(flattened_early=flattened_early))
             runner._wait_for("delivering the outbox", lambda: None)
             record["ncovs"] = ncovs

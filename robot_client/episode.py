@@ -198,10 +198,6 @@ class EpisodeRunner:
             )
         return coverage, coverage.ncov
 
-    def _coverage(self, image: np.ndarray) -> Coverage:
-        """The service's coverage of ``image``, with an ncov (``_measure``)."""
-        return self._measure(image)[0]
-
     def _ground_truth(self) -> dict:
         """The cell's ground-truth seams of what its camera sees now."""
         if self.cell.ground_truth is None:
