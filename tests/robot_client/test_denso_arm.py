@@ -10,7 +10,7 @@ import pytest
 from pydantic import ValidationError
 
 from robot_client.calibration import fit_homography
-from robot_client.cell import Cell, ThreadedExecutor
+from robot_client.cell import Cell
 from robot_client.devices import Arm, Wrench
 from robot_client.drivers.bcap import (
     E_BUF_FULL,
@@ -20,6 +20,7 @@ from robot_client.drivers.bcap import (
     BcapError,
 )
 from robot_client.drivers.denso import ArmHaltedError, DensoArm, DensoArmConfig, read_joints
+from robot_client.executor import ThreadedExecutor
 from robot_client.fakes.rc8 import PROVIDER, FakeRC8
 from robot_client.motion import plan_move
 from robot_client.safety import ForceAbort
