@@ -35,10 +35,11 @@ from robot_client.motion import DualArmTrajectory
 from robot_client.params import FlingParams, RandomizeParams
 from robot_client.sim.engine import PbdParams
 from robot_client.sim.garments import GarmentKind, GarmentSpec
-from robot_client.sim.world import Side, SimWorld, SimWorldConfig
+from robot_client.sim.world import GraspResult, Side, SimWorld, SimWorldConfig
 
 if TYPE_CHECKING:
     from robot_client.cell import Cell
+    from robot_client.sim.render import RenderResult
 
 
 @dataclass(frozen=True)
@@ -137,7 +138,7 @@ class SimGripper:
         self.world = world
         self.side = side
         self.name = f"sim-{side}-gripper"
-        self.last_grasp = None
+        self.last_grasp: GraspResult | None = None
         self.rng: np.random.Generator | None = None
         self.next_vertex: int | None = None
         self.next_release_turn: float | None = None
@@ -153,7 +154,7 @@ class SimGripper:
 
     def release(self) -> None:
         turn, self.next_release_turn = self.next_release_turn, None
-        other = "right" if self.side == "left" else "left"
+        other: Side = "right" if self.side == "left" else "left"
         if turn is not None and self.world.holding(self.side) and not self.world.holding(other):
             self.world.turn_about_gripper(self.side, turn)
         self.world.release(self.side, self.rng)
@@ -163,10 +164,11 @@ class SimGripper:
             return True
         vertex, self.next_vertex = self.next_vertex, None
         if vertex is None:
-            self.last_grasp = self.world.grasp(self.side, rng=self.rng, noise=True)
+            result = self.world.grasp(self.side, rng=self.rng, noise=True)
         else:
-            self.last_grasp = self.world.grasp_vertex(self.side, vertex, move=False)
-        return self.last_grasp.ok
+            result = self.world.grasp_vertex(self.side, vertex, move=False)
+        self.last_grasp = result
+        return result.ok
 
     def is_holding(self) -> bool:
         return self.world.holding(self.side)
@@ -220,7 +222,7 @@ class SimCamera:
             view_width_m=config.camera_view_width_m,
         )
         self.appearance = sample_appearance(world.mesh, np.random.default_rng(config.seed), centre)
-        self.last_render = None
+        self.last_render: RenderResult | None = None
 
     # A rendering camera holds no session: it is ready from construction on.
     is_connected = True
@@ -231,7 +233,7 @@ class SimCamera:
     def close(self) -> None:
         """Nothing to release."""
 
-    def render(self, positions: np.ndarray):
+    def render(self, positions: np.ndarray) -> RenderResult:
         from robot_client.sim.render import render_scene
 
         return render_scene(self.world.mesh, positions, self.camera, self.appearance, self.imgsz)
@@ -245,9 +247,14 @@ class SimCamera:
         return render_scene(self.world.mesh, away, self.camera, look, self.imgsz).image
 
     def capture(self) -> np.ndarray:
+        return self.capture_render().image
+
+    def capture_render(self) -> RenderResult:
+        """Let the garment settle and render it; the render is kept as ``last_render``."""
         self.world.settle()
-        self.last_render = self.render(self.world.positions)
-        return self.last_render.image
+        render = self.render(self.world.positions)
+        self.last_render = render
+        return render
 
 
 class SimCell:
@@ -286,8 +293,7 @@ class SimCell:
 
         render = self.camera.last_render
         if render is None:
-            self.camera.capture()
-            render = self.camera.last_render
+            render = self.camera.capture_render()
         labels = scene_labels(self.world.mesh, self.world.positions, render)
         return {
             "segments": [asdict(s) for s in labels.segments],

@@ -5,7 +5,7 @@ llvmpipe on these CPUs; a GPU's driver where one is present): it writes, per pix
 id of the nearest garment triangle and its perspective-correct barycentric coordinates,
 with the z-buffer deciding what is nearest. Everything else is deferred shading in
 numpy from those two buffers: uv, normals and positions are interpolated, the fabric
-texture of the triangle's panel and side is sampled (``appearance.py``), and the table,
+texture of the triangle's panel and side is sampled (``appearance``), and the table,
 floor, cast shadow, contact darkening, fold occlusion, arm shadows and lens effects are
 added. The same buffers give the labels their depth test (``labels.py``).
 docs/sim.md records why this backend was chosen (measured against a numpy rasteriser).
@@ -64,7 +64,8 @@ class _GlRasterizer:
         import moderngl
 
         try:
-            self.ctx = moderngl.create_standalone_context(backend="egl")
+            # moderngl's stub types every keyword setting as a dict; the backend is a name.
+            self.ctx = moderngl.create_standalone_context(backend="egl")  # type: ignore[arg-type]
         except Exception as exc:
             raise RuntimeError(
                 "the renderer needs a headless OpenGL 3.3 context through EGL "

@@ -373,9 +373,9 @@ class SimWorld:
             sigma = self.config.release_noise_m_s
             if sigma > 0:
                 rng = self.rng if rng is None else rng
-                v = self.engine.velocities
-                v += rng.normal(0.0, sigma, 3) + rng.normal(0.0, sigma / 2, v.shape)
-                self.engine.set_state(self.engine.positions, v)
+                vel = self.engine.velocities
+                vel += rng.normal(0.0, sigma, 3) + rng.normal(0.0, sigma / 2, vel.shape)
+                self.engine.set_state(self.engine.positions, vel)
         gripper.vertex = None
         gripper.offset = None
         gripper.under, gripper.under_offsets = (), ()
@@ -411,11 +411,11 @@ class SimWorld:
                 )
             return
         held = [g for g in self.grippers.values() if g.vertex is not None]
-        for gripper, path in (("left", traj.left), ("right", traj.right)):
-            jump = float(np.linalg.norm(path[0] - self.grippers[gripper].position))
-            if self.grippers[gripper].vertex is not None and jump > 0.01:
+        for side, path in (("left", traj.left), ("right", traj.right)):
+            jump = float(np.linalg.norm(path[0] - self.grippers[side].position))
+            if self.grippers[side].vertex is not None and jump > 0.01:
                 raise ValueError(
-                    f"the trajectory starts {jump:.3f} m away from the {gripper} gripper, "
+                    f"the trajectory starts {jump:.3f} m away from the {side} gripper, "
                     "which holds the garment"
                 )
         dt = self.engine.dt
