@@ -391,8 +391,8 @@ class SimCell:
     def graspable(self, a_xy, b_xy, margin_m: float = 0.005) -> tuple[np.ndarray, np.ndarray]:
         """Two table points as the cell's grippers can take them: moved apart along their
         line, about their midpoint, to the safety limits' minimum separation (+ ``margin_m``)
-        when they lie closer; as they are otherwise. (Two grippers cannot pinch two points
-        of a cuff 79 mm apart; the nearest pair they can take is what a bench means by it.)"""
+        when they lie closer; as they are otherwise. (Two grippers cannot pinch the two
+        corners of a narrow cuff; the nearest pair they can take is what a bench means by it.)"""
         a, b = np.asarray(a_xy, float), np.asarray(b_xy, float)
         least = self.cell.limits.min_separation_m + margin_m
         gap = float(np.linalg.norm(b - a))

@@ -119,7 +119,7 @@ class PbdParams(BaseModel):
         description="Quadratic drag on the normal velocity, 1/m. Solid cloth would be "
         "0.5·rho·Cd/areal density ≈ 4.5 (1.2 kg/m³, Cd 1.2, 0.16 kg/m²); a knit lets air "
         "through, and at 4.5 the fling's swing dies out so that the shirt folds onto its hem "
-        "(ncov 0.88 from the flat state, 0.97 at 1.5)",
+        "(docs/sim.md)",
     )
     max_speed_m_s: float = Field(8.0, gt=0, description="Speed cap of every vertex")
     force_filter_s: float = Field(0.02, gt=0, description="Time constant of the grasp force")
