@@ -3,17 +3,19 @@
 import numpy as np
 
 from robot_client.sim.appearance import DEFAULT_RANGES, TABLE_TEXEL_M
-from robot_client.sim.appearance.clutter import add_clutter, add_objects_against_garment
+from robot_client.sim.appearance.clutter import (
+    TableTexture,
+    add_clutter,
+    add_objects_against_garment,
+)
 
 R = DEFAULT_RANGES
 
 
 def _against_garment(tex: np.ndarray, seed: int) -> None:
     add_objects_against_garment(
-        tex,
+        TableTexture(tex, (-1.0, -1.0), TABLE_TEXEL_M),
         np.random.default_rng(seed),
-        (-1.0, -1.0),
-        TABLE_TEXEL_M,
         (0.0, 0.0),
         R.against_garment,
         R.clutter.cable_px,
@@ -25,7 +27,9 @@ def _painted(seed: int, centre=(0.0, 0.0)) -> np.ndarray:
     origin = (-1.0, -1.0)
     size = round(2.0 / TABLE_TEXEL_M) + 1
     tex = np.full((size, size, 3), 0.8, np.float32)
-    add_clutter(tex, np.random.default_rng(seed), origin, TABLE_TEXEL_M, centre, R.clutter)
+    add_clutter(
+        TableTexture(tex, origin, TABLE_TEXEL_M), np.random.default_rng(seed), centre, R.clutter
+    )
     return np.abs(tex - 0.8).max(axis=2) > 1e-3
 
 

@@ -4,13 +4,12 @@ Real cells have boxes, power strips, paper and cables at the table's edges (the 
 photographs show them in most frames): straight edges and corners that are not seams,
 which a seam detector trained on clean tables fires on. In the aRTF photographs a black
 power strip and its cables also touch the shirt, with a tangle of light cables and a
-plug at one end. Every function paints in place into a float32 table texture ``tex``
-whose texel (0, 0) lies at ``origin`` (m) and whose texels are ``texel_m`` apart.
+plug at one end. Every function paints in place into a ``TableTexture``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -35,14 +34,20 @@ CLUTTER_RGB = np.array(  # what lies around a garment in the photographs of real
 CABLE_STEP_M = 0.02  # a dark cable's random walk
 TANGLE_STEP_M = 0.012  # a light cable's, in a tangle
 
-ToPx = Callable[[np.ndarray], np.ndarray]
+Xy = tuple[float, float]
 
 
-def _to_px(origin: tuple[float, float], texel_m: float) -> ToPx:
-    def to_px(xy: np.ndarray) -> np.ndarray:
-        return ((np.asarray(xy) - origin) / texel_m).astype(np.float32)
+@dataclass
+class TableTexture:
+    """A float32 texture (Ty, Tx, 3) of the table top: texel (0, 0) at ``origin`` (m)."""
 
-    return to_px
+    tex: np.ndarray
+    origin: tuple[float, float]
+    texel_m: float
+
+    def to_px(self, xy: np.ndarray) -> np.ndarray:
+        """Texel coordinates (..., 2) of table points ``xy`` (..., 2, metres)."""
+        return ((np.asarray(xy) - self.origin) / self.texel_m).astype(np.float32)
 
 
 def _draw(rng: np.random.Generator, count: Count) -> int:
@@ -51,12 +56,7 @@ def _draw(rng: np.random.Generator, count: Count) -> int:
 
 
 def add_clutter(
-    tex: np.ndarray,
-    rng: np.random.Generator,
-    origin: tuple[float, float],
-    texel_m: float,
-    centre_xy: tuple[float, float],
-    ranges: ClutterRanges,
+    table: TableTexture, rng: np.random.Generator, centre_xy: Xy, ranges: ClutterRanges
 ) -> None:
     """Paint objects and cables at the table's edges, away from the garment at ``centre_xy``.
 
@@ -66,8 +66,8 @@ def add_clutter(
     """
     if rng.random() < ranges.clear_p:
         return
+    tex, to_px = table.tex, table.to_px
     ty, tx = tex.shape[:2]
-    to_px = _to_px(origin, texel_m)
     keep_out = ranges.keep_out_m
 
     def away_point() -> np.ndarray:
@@ -96,7 +96,7 @@ def add_clutter(
             CLUTTER_RGB[rng.integers(len(CLUTTER_RGB))] + rng.normal(0, ranges.colour_sd, 3), 0, 1
         )
         shadow: np.ndarray = np.zeros((ty, tx), np.float32)
-        offset = rng.normal(0, ranges.shadow_offset_sd_m, 2) / texel_m
+        offset = rng.normal(0, ranges.shadow_offset_sd_m, 2) / table.texel_m
         cv2.fillPoly(shadow, [np.round(poly + offset).astype(np.int32)], 1.0)
         shadow = cv2.GaussianBlur(shadow, (0, 0), 4)
         tex *= (1 - 0.35 * shadow)[..., None]
@@ -119,11 +119,9 @@ def add_clutter(
 
 
 def add_objects_against_garment(
-    tex: np.ndarray,
+    table: TableTexture,
     rng: np.random.Generator,
-    origin: tuple[float, float],
-    texel_m: float,
-    centre_xy: tuple[float, float],
+    centre_xy: Xy,
     ranges: AgainstGarmentRanges,
     cable_px: Count,
     tangle: TangleRanges,
@@ -137,7 +135,7 @@ def add_objects_against_garment(
     """
     if rng.random() >= ranges.p:
         return
-    to_px = _to_px(origin, texel_m)
+    tex, to_px = table.tex, table.to_px
     for _ in range(_draw(rng, ranges.objects)):
         r = rng.uniform(*ranges.distance_m)
         a = rng.uniform(0, 2 * np.pi)
@@ -163,13 +161,12 @@ def add_objects_against_garment(
         paint_cable(tex, to_px(np.array(pts)), grey, _draw(rng, cable_px))
         if rng.random() < ranges.tangle_p:
             other_end = 2 * centre - end
-            paint_cable_tangle(tex, rng, to_px, other_end, np.radians(angle) + np.pi, tangle)
+            paint_cable_tangle(table, rng, other_end, np.radians(angle) + np.pi, tangle)
 
 
 def paint_cable_tangle(
-    tex: np.ndarray,
+    table: TableTexture,
     rng: np.random.Generator,
-    to_px: ToPx,
     anchor: np.ndarray,
     heading: float,
     ranges: TangleRanges,
@@ -180,6 +177,7 @@ def paint_cable_tangle(
     white to mid grey, drawn a texel or two wide with a darker rim so it reads as a thin
     cylinder: what a detector trained on clean tables takes for a seam or for cloth.
     """
+    tex, to_px = table.tex, table.to_px
     ends = []
     for _ in range(_draw(rng, ranges.cables)):
         h = heading + rng.normal(0, ranges.heading_sd_rad)

@@ -11,7 +11,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from robot_client.sim.appearance.clutter import add_clutter, add_objects_against_garment
+from robot_client.sim.appearance.clutter import (
+    TableTexture,
+    add_clutter,
+    add_objects_against_garment,
+)
 from robot_client.sim.appearance.ranges import (
     TABLE_KINDS,
     AgainstGarmentRanges,
@@ -82,15 +86,11 @@ def sample_table(
         grain = smooth_noise(rng, (ty, tx), 1.5, 40)
         shade += 0.012 * grain + 0.01 * np.sin(grain * 3.0)
     tex *= 1 + shade[..., None]
-    origin = (x0, y0)
-    add_clutter(
-        tex, np.random.default_rng(rng.integers(2**63)), origin, TABLE_TEXEL_M, centre_xy, clutter
-    )
+    painted = TableTexture(tex, (x0, y0), TABLE_TEXEL_M)
+    add_clutter(painted, np.random.default_rng(rng.integers(2**63)), centre_xy, clutter)
     add_objects_against_garment(
-        tex,
+        painted,
         np.random.default_rng(rng.integers(2**63)),
-        origin,
-        TABLE_TEXEL_M,
         centre_xy,
         against_garment,
         clutter.cable_px,
