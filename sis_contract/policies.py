@@ -28,6 +28,9 @@ SEEDED_POLICIES: tuple[str, ...] = ("random", "mask-random")
 """The policies whose choice is random: a grasp request may carry a seed."""
 GT_SEAMS_SUFFIX = "+gt-seams"
 """Appended to the policy of a trial decided on ground-truth seams (a baseline)."""
+DEMONSTRATION_POLICY = "human"
+"""The policy label of a human demonstration's trial (the dashboard's demonstration page
+records its trials with it)."""
 
 Source = Literal["human", "robot"]
 SOURCES: tuple[str, ...] = get_args(Source)

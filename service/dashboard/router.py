@@ -3,8 +3,11 @@
 ``GET /dashboard`` and ``GET /dashboard/demonstration`` are HTML shells rendered from
 ``templates/``; everything they show comes from the v1 API, fetched by the page's own
 scripts in ``static/`` with the ``X-API-Key`` the person enters (kept in the tab's
-sessionStorage). Every asset ships in this folder and the pages' Content-Security-Policy
-allows nothing but this origin, so the dashboard works offline and never reaches a CDN.
+sessionStorage). The words the scripts show (the decision matrix's types, its default
+order, the policies) are the service's own lists, embedded in each page as JSON
+(``vocabulary``), so the pages hold no copy of them. Every asset ships in this folder and
+the pages' Content-Security-Policy allows nothing but this origin, so the dashboard works
+offline and never reaches a CDN.
 """
 
 from __future__ import annotations
@@ -17,6 +20,9 @@ from jinja2 import Environment, FileSystemLoader, select_autoescape
 
 from service import __version__
 from service.api.problems import Problem
+from service.dmim.select import default_order
+from sis_contract.policies import DEMONSTRATION_POLICY, SERVED_POLICIES
+from sis_contract.vocabulary import DM_TYPES
 
 HERE = Path(__file__).parent
 STATIC_DIR = HERE / "static"
@@ -44,8 +50,24 @@ _templates = Environment(
 )
 
 
+def vocabulary() -> dict[str, object]:
+    """What the pages' scripts read from ``#sis-vocabulary``: the decision matrix's types in
+    its order (``sis_contract.vocabulary.DM_TYPES``), the CSSTs in the order the service
+    breaks ties in (``service.dmim.select.default_order``), the policies whose trials the
+    dashboard shows (human demonstrations' label, then those ``POST /v1/grasp`` serves)
+    and the label a demonstration's trial carries."""
+    return {
+        "dm_types": list(DM_TYPES),
+        "default_order": [list(csst) for csst in default_order()],
+        "policies": [DEMONSTRATION_POLICY, *SERVED_POLICIES],
+        "demonstration_policy": DEMONSTRATION_POLICY,
+    }
+
+
 def _page(template: str, title: str, **context) -> HTMLResponse:
-    html = _templates.get_template(template).render(title=title, version=__version__, **context)
+    html = _templates.get_template(template).render(
+        title=title, version=__version__, vocabulary=vocabulary(), **context
+    )
     return HTMLResponse(
         html,
         headers={"Content-Security-Policy": CONTENT_SECURITY_POLICY, "Cache-Control": "no-cache"},

@@ -7,6 +7,7 @@ the tests then read what the page shows and compare it with the API's own answer
 from __future__ import annotations
 
 from types import SimpleNamespace
+from urllib.parse import parse_qs, urlsplit
 
 import pytest
 
@@ -273,6 +274,20 @@ def test_per_step_curves_have_one_series_per_policy_with_bands(browser, shared):
     # a band for each policy with at least two trials per step (human, sis)
     assert page.locator("#chart-ncov polygon").count() == 2
     assert page.locator("#chart-iou polygon").count() == 1  # only human posted IoU
+
+
+def test_the_statistics_are_asked_for_every_policy_the_service_lists(browser, shared):
+    from sis_contract.policies import DEMONSTRATION_POLICY, SERVED_POLICIES
+
+    live = shared.live
+    page, console = open_page(browser, live, "/dashboard")
+    page.wait_for_selector("#chart-ncov polygon")  # drawn once every policy's steps are in
+    asked = {
+        parse_qs(urlsplit(url).query)["policy"][0]
+        for url in console.requests
+        if urlsplit(url).path == "/v1/stats/steps"
+    }
+    assert asked == {DEMONSTRATION_POLICY, *SERVED_POLICIES}
 
 
 def test_a_viewer_key_sees_the_dashboard(browser, shared):

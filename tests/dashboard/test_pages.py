@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 
 import pytest
@@ -99,3 +100,31 @@ def test_the_comparison_says_which_trials_it_compares(client):
     analysis = text[text.index('id="compare-analysis"') :].split("</p>")[0]
     assert "counted trials" in analysis and COUNTED_RULE in analysis
     assert "every trial" in analysis
+
+
+def _vocabulary(html: str) -> dict:
+    """The JSON a page embeds for its scripts (``#sis-vocabulary``)."""
+    match = re.search(r'<script type="application/json" id="sis-vocabulary">(.*?)</script>', html)
+    assert match is not None, "the page embeds no vocabulary"
+    return json.loads(match.group(1))
+
+
+@pytest.mark.parametrize("path", ["/dashboard", "/dashboard/demonstration"])
+def test_each_page_carries_the_contracts_policies_and_types(client, path):
+    from service.dmim.select import default_order
+    from sis_contract.policies import DEMONSTRATION_POLICY, SERVED_POLICIES
+    from sis_contract.vocabulary import DM_TYPES
+
+    vocabulary = _vocabulary(client.get(path).text)
+    assert vocabulary["policies"] == [DEMONSTRATION_POLICY, *SERVED_POLICIES]
+    assert {"sis-ucb", "mask-random", "mask-farthest"} <= set(vocabulary["policies"])
+    assert vocabulary["dm_types"] == list(DM_TYPES)
+    assert [tuple(c) for c in vocabulary["default_order"]] == default_order()
+    assert vocabulary["demonstration_policy"] == DEMONSTRATION_POLICY
+
+
+def test_no_script_holds_its_own_copy_of_the_policies_or_types():
+    for script in STATIC_DIR.glob("*.js"):
+        text = script.read_text()
+        assert not re.search(r'\[\s*"shoulder",\s*"bottom_hem"', text), script.name
+        assert not re.search(r'"sis-init",\s*"sis-no-seams"', text), script.name

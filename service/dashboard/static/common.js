@@ -2,7 +2,10 @@
 // the error banner, and small SVG helpers. The key lives in sessionStorage only, so it
 // is asked once per tab and forgotten when the tab closes.
 
-export const DM_TYPES = ["shoulder", "bottom_hem", "neck_point", "solid", "dotted", "neckline"];
+// The service's words, embedded in each page as JSON (service/dashboard/router.py,
+// vocabulary): the decision matrix's types, its default order, the policies.
+export const VOCABULARY = JSON.parse(document.getElementById("sis-vocabulary").textContent);
+export const DM_TYPES = VOCABULARY.dm_types;
 export const DM_INDEX = Object.fromEntries(DM_TYPES.map((t, i) => [t, i]));
 export const TYPE_LABELS = {
   shoulder: "shoulder",

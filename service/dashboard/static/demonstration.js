@@ -5,8 +5,8 @@
 // after the fling (POST /v1/coverage with a registered garment) or typed in.
 
 import {
-  ApiError, DM_TYPES, SEAM_COLOURS, TYPE_LABELS, api, apiImageUrl, apiJson, canonicalCsst,
-  csstLabel, el, explain, onKeyChange, setLive, svg,
+  ApiError, DM_TYPES, SEAM_COLOURS, TYPE_LABELS, VOCABULARY, api, apiImageUrl, apiJson,
+  canonicalCsst, csstLabel, el, explain, onKeyChange, setLive, svg,
 } from "./common.js";
 
 const MAX_STEPS = 5;
@@ -269,7 +269,7 @@ async function record(event) {
   try {
     if (!state.trial) {
       const garment = $("garment").value;
-      const body = { source: "human", policy: "human", cell: $("cell").value.trim(), max_steps: MAX_STEPS };
+      const body = { source: "human", policy: VOCABULARY.demonstration_policy, cell: $("cell").value.trim(), max_steps: MAX_STEPS };
       if (garment) body.garment_id = garment;
       const created = await apiJson("/v1/trials", { method: "POST", json: body });
       state.trial = { id: created.id, next: 1 };
