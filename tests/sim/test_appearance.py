@@ -1,13 +1,18 @@
-"""The table's clutter: objects and cables at the edges, and dark objects against the garment."""
+"""Table clutter (at the edges, against the garment) and the ranges a look is drawn within."""
+
+from dataclasses import replace
 
 import numpy as np
+import pytest
 
-from robot_client.sim.appearance import DEFAULT_RANGES, TABLE_TEXEL_M
+from robot_client.sim.appearance import DEFAULT_RANGES, TABLE_TEXEL_M, sample_appearance
 from robot_client.sim.appearance.clutter import (
     TableTexture,
     add_clutter,
     add_objects_against_garment,
 )
+from robot_client.sim.appearance.ranges import FabricRanges, LensRanges, LightRanges, TableRanges
+from robot_client.sim.garments import GarmentSpec, build_garment
 
 R = DEFAULT_RANGES
 
@@ -90,3 +95,26 @@ def test_some_objects_against_the_garment_have_a_tangle_of_light_cables():
             assert d[light].min() < 0.9, seed
             assert (tex[light].min(axis=1) > 0.84).any(), seed  # the white plug
     assert 0 < tangles < objects  # half of the objects, not all
+
+
+def test_sample_appearance_draws_within_the_ranges_it_is_given():
+    mesh = build_garment(GarmentSpec.for_kind("tshirt", edge_length_m=0.08))
+    always = replace(
+        R,
+        lens=LensRanges(jpeg_p=1.0, jpeg_quality=(60, 60)),
+        light=LightRanges(ambient=(0.5, 0.5)),
+    )
+    never = replace(R, lens=LensRanges(jpeg_p=0.0))
+    for seed in range(3):
+        look = sample_appearance(mesh, np.random.default_rng(seed), (0.0, 0.0), always)
+        assert look.lens.jpeg_quality == 60  # a count includes both of its ends
+        assert look.light.ambient == 0.5
+        look = sample_appearance(mesh, np.random.default_rng(seed), (0.0, 0.0), never)
+        assert look.lens.jpeg_quality is None
+
+
+def test_a_weight_list_that_does_not_match_the_kinds_is_refused():
+    with pytest.raises(ValueError, match="print_weights needs one weight per kind"):
+        FabricRanges(print_weights=(0.5, 0.5))
+    with pytest.raises(ValueError, match="brightness_sd needs one value per kind"):
+        TableRanges(brightness_sd=(0.05,))

@@ -19,6 +19,7 @@ from robot_client.sim.appearance.ranges import (
     ClutterRanges,
     Count,
     TangleRanges,
+    draw_count,
 )
 
 CLUTTER_RGB = np.array(  # what lies around a garment in the photographs of real cells
@@ -50,11 +51,6 @@ class TableTexture:
         return ((np.asarray(xy) - self.origin) / self.texel_m).astype(np.float32)
 
 
-def _draw(rng: np.random.Generator, count: Count) -> int:
-    lo, hi = count
-    return int(rng.integers(lo, hi + 1))
-
-
 def add_clutter(
     table: TableTexture, rng: np.random.Generator, centre_xy: Xy, ranges: ClutterRanges
 ) -> None:
@@ -75,7 +71,7 @@ def add_clutter(
         a = rng.uniform(0, 2 * np.pi)
         return np.asarray(centre_xy) + r * np.array([np.cos(a), np.sin(a)])
 
-    for _ in range(_draw(rng, ranges.objects)):
+    for _ in range(draw_count(rng, ranges.objects)):
         centre = away_point()
         w, h = rng.uniform(*ranges.length_m), rng.uniform(*ranges.width_m)
         angle = (
@@ -102,7 +98,7 @@ def add_clutter(
         tex *= (1 - 0.35 * shadow)[..., None]
         cv2.fillPoly(tex, [poly], colour.tolist())
         rim = tuple(float(c) for c in colour * rng.uniform(*ranges.rim_darkening))
-        cv2.polylines(tex, [poly], True, rim, thickness=_draw(rng, ranges.rim_px))
+        cv2.polylines(tex, [poly], True, rim, thickness=draw_count(rng, ranges.rim_px))
     for _ in range(int(rng.poisson(ranges.cables_mean))):
         start = away_point()
         heading = rng.uniform(0, 2 * np.pi)
@@ -115,7 +111,7 @@ def add_clutter(
             pts.append(nxt)
         if len(pts) > 2:
             grey = float(rng.uniform(*ranges.cable_grey))
-            paint_cable(tex, to_px(np.array(pts)), grey, _draw(rng, ranges.cable_px))
+            paint_cable(tex, to_px(np.array(pts)), grey, draw_count(rng, ranges.cable_px))
 
 
 def add_objects_against_garment(
@@ -136,7 +132,7 @@ def add_objects_against_garment(
     if rng.random() >= ranges.p:
         return
     tex, to_px = table.tex, table.to_px
-    for _ in range(_draw(rng, ranges.objects)):
+    for _ in range(draw_count(rng, ranges.objects)):
         r = rng.uniform(*ranges.distance_m)
         a = rng.uniform(0, 2 * np.pi)
         centre = np.asarray(centre_xy) + r * np.array([np.cos(a), np.sin(a)])
@@ -149,16 +145,16 @@ def add_objects_against_garment(
         )
         cv2.fillPoly(tex, [poly], colour.tolist())
         rim = tuple(float(c) for c in colour * rng.uniform(*ranges.rim_brightening))
-        cv2.polylines(tex, [poly], True, rim, thickness=_draw(rng, ranges.rim_px))
+        cv2.polylines(tex, [poly], True, rim, thickness=draw_count(rng, ranges.rim_px))
         # Its cable: from one end of the object, a smooth curve across the table.
         end = centre + 0.5 * w * np.array([np.cos(np.radians(angle)), np.sin(np.radians(angle))])
         heading = np.radians(angle) + rng.normal(0, ranges.cable_heading_sd_rad)
         pts = [end]
-        for _ in range(_draw(rng, ranges.cable_steps)):
+        for _ in range(draw_count(rng, ranges.cable_steps)):
             heading += rng.normal(0, ranges.cable_turn_sd_rad)
             pts.append(pts[-1] + CABLE_STEP_M * np.array([np.cos(heading), np.sin(heading)]))
         grey = float(rng.uniform(*ranges.cable_grey))
-        paint_cable(tex, to_px(np.array(pts)), grey, _draw(rng, cable_px))
+        paint_cable(tex, to_px(np.array(pts)), grey, draw_count(rng, cable_px))
         if rng.random() < ranges.tangle_p:
             other_end = 2 * centre - end
             paint_cable_tangle(table, rng, other_end, np.radians(angle) + np.pi, tangle)
@@ -179,13 +175,13 @@ def paint_cable_tangle(
     """
     tex, to_px = table.tex, table.to_px
     ends = []
-    for _ in range(_draw(rng, ranges.cables)):
+    for _ in range(draw_count(rng, ranges.cables)):
         h = heading + rng.normal(0, ranges.heading_sd_rad)
         pts = [np.asarray(anchor, float) + rng.normal(0, ranges.start_sd_m, 2)]
         loop = 0
-        for _ in range(_draw(rng, ranges.steps)):
+        for _ in range(draw_count(rng, ranges.steps)):
             if loop == 0 and rng.random() < ranges.loop_p:
-                loop = _draw(rng, ranges.loop_steps) * (
+                loop = draw_count(rng, ranges.loop_steps) * (
                     1 if rng.random() < ranges.loop_left_p else -1
                 )
             if loop:
@@ -197,7 +193,7 @@ def paint_cable_tangle(
         ends.append(pts[-1])
         px = np.round(to_px(np.array(pts))).astype(np.int32)
         grey = float(rng.uniform(*ranges.grey))
-        width = _draw(rng, ranges.px)
+        width = draw_count(rng, ranges.px)
         rim = grey * float(rng.uniform(*ranges.rim_darkening))
         cv2.polylines(tex, [px], False, (rim, rim, rim), thickness=width + 1, lineType=cv2.LINE_AA)
         cv2.polylines(tex, [px], False, (grey, grey, grey), thickness=width, lineType=cv2.LINE_AA)

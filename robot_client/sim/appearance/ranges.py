@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 Span = tuple[float, float]
 Count = tuple[int, int]
 
@@ -203,3 +205,9 @@ class AppearanceRanges:
 
 
 DEFAULT_RANGES = AppearanceRanges()
+
+
+def draw_count(rng: np.random.Generator, count: Count) -> int:
+    """An integer from ``count``'s low to its high end, both included."""
+    lo, hi = count
+    return int(rng.integers(lo, hi + 1))

@@ -13,7 +13,12 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from robot_client.sim.appearance.ranges import ArmShadowRanges, LensRanges, LightRanges
+from robot_client.sim.appearance.ranges import (
+    ArmShadowRanges,
+    LensRanges,
+    LightRanges,
+    draw_count,
+)
 
 
 @dataclass
@@ -91,8 +96,7 @@ def sample_arm_shadows(
 def sample_lens(rng: np.random.Generator, ranges: LensRanges) -> Lens:
     blur_px = float(rng.uniform(*ranges.blur_px))
     noise = float(rng.uniform(*ranges.noise))
-    lo, hi = ranges.jpeg_quality
-    jpeg_quality = int(rng.integers(lo, hi + 1)) if rng.random() < ranges.jpeg_p else None
+    jpeg_quality = draw_count(rng, ranges.jpeg_quality) if rng.random() < ranges.jpeg_p else None
     return Lens(
         blur_px=blur_px,
         noise=noise,

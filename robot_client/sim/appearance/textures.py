@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from robot_client.sim.appearance.colour import contrast_colour
-from robot_client.sim.appearance.ranges import FabricRanges, StitchRanges
+from robot_client.sim.appearance.ranges import FabricRanges, StitchRanges, draw_count
 from robot_client.sim.appearance.stitches import (
     blend,
     seam_panels,
@@ -206,8 +206,7 @@ def _text_blocks(
     value: int,
 ) -> None:
     """Rows of letter-sized blocks, like the slogans printed on many shirts."""
-    lo, hi = ranges.text_rows
-    rows = int(rng.integers(lo, hi + 1))
+    rows = draw_count(rng, ranges.text_rows)
     height = max(3, int(2 * s / (rows * 1.6)))
     for r in range(rows):
         y = int(c[1] - s + r * height * 1.6 + 0.3 * height)
