@@ -84,21 +84,12 @@ def answer(
 ) -> GraspResponse:
     """The response of a choice: the candidates it was made among (none for a mask
     baseline), the timing of each stage and of the whole request."""
+    fields = dict(vars(choice))  # the response's fields a choice fills
+    stages = fields.pop("timing_ms")
     return GraspResponse(
-        left=choice.left,
-        right=choice.right,
-        csst=choice.csst,
-        score=choice.score,
-        trials=choice.trials,
-        policy=choice.policy,
-        matrix_version=choice.matrix_version,
+        **fields,
         candidates={} if candidates is None else candidates.as_json(),
-        timing_ms={
-            **timing,
-            **choice.timing_ms,
-            "total": (time.perf_counter() - start) * 1000.0,
-        },
-        moved_px=choice.moved_px,
+        timing_ms={**timing, **stages, "total": (time.perf_counter() - start) * 1000.0},
         exif_orientation=orientation,
     )
 
