@@ -237,43 +237,6 @@ def analyse_upload(
     return policy, seed, cell, garment_id, decoded, (candidates, timing, maps)
 
 
-def placement_maps(garment, threshold: float) -> tuple:
-    """The garment maps the chosen points are placed on, in the order they are tried
-    (``decide_and_place``): its regions at ``threshold`` (``grasp_place_threshold``) inside
-    its own (``GarmentMap.at(threshold, inside=True)``), where the head is sure of cloth,
-    then ``garment`` itself, the map the candidates were offered on. On the real photos
-    the dark clutter lying against a shirt (a power strip, its cables, a monitor foot)
-    reaches the candidates' threshold and joins the shirt's region there, but its
-    probability stays below the shirt's own: at the surer threshold it parts from the
-    shirt and, a region much smaller than the garment, is dropped (``garment_regions``).
-    A map with no cell that sure (a garment the head barely sees) leaves ``garment`` alone."""
-    sure = garment.at(threshold, inside=True)
-    return (sure, garment) if sure.mask.any() else (garment,)
-
-
-def on_cloth(candidates: dict, garment, placed_on=None, reach: float = float("inf")) -> dict:
-    """The candidates whose grasp point (a segment's midpoint, a crossing's centre, as
-    ``dmim.select.candidates_from`` takes them) lies on or next to the garment map and, given
-    the map the points are first placed on (``placed_on``, the first of ``placement_maps``),
-    within ``reach`` cells of a cell where it places them (``GarmentMap.reachable``;
-    ``settings.grasp_reach_cells``).
-    On the real photos a power strip's cables lying against a shirt's corner reach even the
-    sure threshold in a band joined to the shirt: the seams the detector finds on them lie
-    farther from the cloth a point would be placed on than the shirt's own outline does."""
-
-    def kept(x: float, y: float) -> bool:
-        return garment.near(x, y) and (placed_on is None or placed_on.reachable(x, y, reach))
-
-    return {
-        "segments": [
-            s
-            for s in candidates["segments"]
-            if kept((s["x1"] + s["x2"]) / 2, (s["y1"] + s["y2"]) / 2)
-        ],
-        "crossings": [c for c in candidates["crossings"] if kept(c["x"], c["y"])],
-    }
-
-
 def _int_or_none(value: str | None) -> int | None:
     if value in (None, ""):
         return None
