@@ -15,7 +15,15 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from sis_contract.vocabulary import CROSSING_TYPES, ORIENTATIONS, SEAM_TYPES, UnknownTypeError
+from sis_contract.vocabulary import (
+    CROSSING_TYPES,
+    ORIENTATIONS,
+    SEAM_TYPES,
+    CrossingType,
+    Orientation,
+    SegmentType,
+    UnknownTypeError,
+)
 
 
 def _check(what: str, name: object, names: tuple[str, ...]) -> None:
@@ -33,8 +41,8 @@ def _finite(**values: float) -> None:
 class SegmentCandidate:
     """A seam line segment offered for grasping: ``type`` one of ``SEAM_TYPES``."""
 
-    type: str
-    orientation: str | None
+    type: SegmentType
+    orientation: Orientation | None
     x1: float
     y1: float
     x2: float
@@ -60,7 +68,7 @@ class SegmentCandidate:
 class CrossingCandidate:
     """A seam crossing offered for grasping: ``type`` one of ``CROSSING_TYPES``."""
 
-    type: str
+    type: CrossingType
     x: float
     y: float
     w: float = 0.0

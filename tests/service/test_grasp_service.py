@@ -4,7 +4,11 @@ response echoes them as they came."""
 
 from __future__ import annotations
 
+import io
+
+import numpy as np
 import pytest
+from PIL import Image
 
 from service.dmim.select import candidates_from
 from service.grasp.candidates import Offered, offered
@@ -84,3 +88,40 @@ def test_an_unknown_type_from_a_detector_is_named():
 def test_no_candidates_is_an_empty_offer():
     assert offered([], []) == Offered()
     assert Offered().as_json() == {"segments": [], "crossings": []}
+
+
+def _png(width: int, height: int) -> bytes:
+    """A blank grey PNG: no garment on it."""
+    buf = io.BytesIO()
+    Image.fromarray(np.full((height, width, 3), 200, np.uint8)).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def test_an_array_the_segmentation_cannot_read_is_answered_as_an_unusable_image(tmp_path):
+    from service.api.routes.grasp import refused
+    from service.coverage.segmentation import CoverageInputError
+    from service.grasp.service import mask_decision
+    from service.settings import Settings
+
+    tiny = np.full((6, 6, 3), 200, np.uint8)  # under the segmentation's 8 px
+    with pytest.raises(CoverageInputError, match="too small") as raised:
+        mask_decision(Settings(data_dir=tmp_path), "mask-farthest", tiny, None, None, None, 0)
+    problem = refused(raised.value)
+    assert (problem.status, problem.title, problem.kind) == (
+        422,
+        "Unusable image",
+        "unusable-image",
+    )
+    assert "too small" in problem.detail
+
+
+def test_a_mask_baseline_on_a_blank_image_has_no_candidate_pair(client):
+    r = client.post(
+        "/v1/grasp",
+        files={"image": ("x.png", _png(64, 64), "image/png")},
+        data={"policy": "mask-farthest"},
+    )
+    assert r.status_code == 422, r.text
+    assert (
+        r.json()["type"].endswith("/no-candidate-pair") and r.json()["title"] == "No candidate pair"
+    )
