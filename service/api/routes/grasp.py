@@ -1,4 +1,8 @@
-"""POST /v1/grasp: a grasp pair from an image (SFEM → DMIM) or from given candidates (DMIM only)."""
+"""POST /v1/grasp: a grasp pair from an image (SFEM → DMIM) or from given candidates (DMIM only).
+
+The route parses the request, reads the cell's stored inputs and calls the grasp service
+(``service.grasp.service``), whose refusals it answers as problems (``refused``).
+"""
 
 from __future__ import annotations
 
