@@ -171,7 +171,7 @@ def main() -> None:
     from service.api.app import create_app
     from service.coverage.segmentation import segment_garment
     from service.settings import Settings
-    from service.sfem.dense_infer import load_detector
+    from service.sfem.loading import load_detector
 
     boxes = json.loads((DATA / "artf-boxes.json").read_text())["boxes"]
     results, tiles = [], []
@@ -231,9 +231,7 @@ def main() -> None:
                 if row["on_shirt"]
                 else ("no pair" if answer is None else "off the rule's box or mask")
             )
-            gate = (
-                gate_in_image(sle, image) if sle is not None and hasattr(sle, "analyse") else None
-            )
+            gate = gate_in_image(sle, image) if sle is not None else None
             tiles.append(label(draw(image, answer, scale, gate), f"{text}: {verdict}"))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     Image.fromarray(sheet(tiles, 4, 360)).save(args.out)

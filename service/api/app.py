@@ -58,9 +58,9 @@ def load_pipeline(settings: Settings):
     """The SFEM pipeline when any detector is configured, else None (image endpoints answer 503)."""
     if not (settings.sle_model or settings.scd1_model or settings.scd2_model):
         return None
-    from service.sfem.inference import SeamPipeline
+    from service.api.perception import pipeline_from_settings
 
-    return SeamPipeline.from_settings(settings)
+    return pipeline_from_settings(settings)
 
 
 def import_prior(settings: Settings, engine) -> int:
@@ -122,7 +122,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         try:
             app.state.pipeline = load_pipeline(settings)
         except Exception as exc:  # a broken model folder: serve on, say so in /readyz and 503s
-            from service.sfem.inference import ModelLoadError
+            from service.sfem.runtime import ModelLoadError
 
             if not isinstance(exc, ModelLoadError):
                 raise

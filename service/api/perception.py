@@ -1,13 +1,15 @@
 """Image uploads and the SFEM pipeline as the routes use them.
 
-The pipeline is loaded once in the app's lifespan (``app.state.pipeline``); without a
-model for a step the image endpoints answer 503 with the setting to fix. Detection is
-CPU-bound and runs in the thread pool so the event loop keeps serving.
+The pipeline is built from the settings once in the app's lifespan
+(``pipeline_from_settings``, kept in ``app.state.pipeline``); without a model for a step
+the image endpoints answer 503 with the setting to fix. Detection is CPU-bound and runs in
+the thread pool so the event loop keeps serving.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from fastapi import Request
 from fastapi.concurrency import run_in_threadpool
@@ -17,6 +19,42 @@ from starlette.formparsers import MultiPartException
 
 from service.api.problems import Problem
 from service.imageio import DecodedImage, ImageError, decode_image
+
+if TYPE_CHECKING:
+    from service.settings import Settings
+    from service.sfem.pipeline import SeamDetector, SeamPipeline
+
+
+def pipeline_from_settings(settings: Settings) -> SeamPipeline:
+    """The pipeline of ``settings.sle_model``, ``scd1_model`` and ``scd2_model`` (those that
+    are set) on ``settings.sfem_provider``; on CUDA a folder serves its float network, and
+    SLE and SCD1 naming one folder share one session."""
+    from service.sfem.loading import load_detector
+    from service.sfem.pipeline import SeamPipeline
+    from service.sfem.runtime import CPU_PROVIDER, ModelLoadError, onnx_providers
+
+    providers = onnx_providers(settings.sfem_provider)
+    precision = settings.sfem_precision if providers[0] == CPU_PROVIDER else "float"
+    folders = {
+        "sle": settings.sle_model,
+        "scd1": settings.scd1_model,
+        "scd2": settings.scd2_model,
+    }
+    models: dict[str, SeamDetector | None] = {}
+    loaded: dict[Path, SeamDetector] = {}
+    for name, folder in folders.items():
+        path = settings.model_path(folder)
+        if path is None:
+            models[name] = None
+            continue
+        try:
+            key = path.resolve()
+            if key not in loaded:
+                loaded[key] = load_detector(path, settings.onnx_threads, precision, providers)
+            models[name] = loaded[key]
+        except ModelLoadError as exc:
+            raise ModelLoadError(f"settings.{name}_model: {exc}") from exc
+    return SeamPipeline(**models, crossings_per_type=settings.crossings_per_type)
 
 
 async def read_upload(request: Request, field: str = "image") -> tuple[bytes, FormData]:
@@ -109,7 +147,8 @@ def _pipeline(request: Request):
 def detect_now(request: Request, image, crossings_only: bool = False):
     """``SeamPipeline.detect`` on the image, in the calling thread (a worker thread: the
     detectors are CPU-bound); a missing model is a 503, an unreadable array a 422."""
-    from service.sfem.inference import InvalidImage, ModelsNotLoaded
+    from service.sfem.pipeline import ModelsNotLoaded
+    from service.sfem.runtime import InvalidImage
 
     pipeline = _pipeline(request)
     try:

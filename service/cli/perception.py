@@ -290,8 +290,8 @@ def run_quantize(args: argparse.Namespace) -> int:
     from service.sfem.cards import DenseModelCard, is_dense_folder
     from service.sfem.dataset import load_dataset
     from service.sfem.dense_infer import DenseDetector
-    from service.sfem.inference import ModelLoadError
     from service.sfem.quantize import QuantizationError, quantize_folder
+    from service.sfem.runtime import ModelLoadError
 
     if args.n < 1:
         return fail(f"--n must be at least 1, got {args.n}")
@@ -384,8 +384,9 @@ def record_in_card(folder: Path, report, precision: str = "float") -> None:
 def run_evaluate(args: argparse.Namespace) -> int:
     from service.settings import Settings
     from service.sfem.dense_eval import evaluate_pipeline
-    from service.sfem.dense_infer import load_detector
-    from service.sfem.inference import ModelLoadError, SeamPipeline
+    from service.sfem.loading import load_detector
+    from service.sfem.pipeline import SeamPipeline
+    from service.sfem.runtime import ModelLoadError
 
     settings = Settings()
     try:
@@ -412,9 +413,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
         for folder in {Path(d.folder).resolve() for d in pipeline.models.values() if d}:
             record_in_card(folder, report, settings.sfem_precision)
     served = ", ".join(
-        f"{name} {Path(getattr(d, 'onnx_file', d.folder)).name}"
-        for name, d in pipeline.models.items()
-        if d is not None
+        f"{name} {d.served['file']}" for name, d in pipeline.models.items() if d is not None
     )
     print(f"{report.images} images of {report.dataset} ({', '.join(report.categories)})")
     print(f"served: {served} (SIS_SFEM_PRECISION={settings.sfem_precision})")
@@ -450,10 +449,11 @@ def run_evaluate(args: argparse.Namespace) -> int:
     print(f"mAP@0.5 (16 oriented classes): {show(report.map50)}")
     if report.garment_iou is not None:
         print(f"garment IoU (the gate's map against the mask): {show(report.garment_iou)}")
-    for c in report.per_class:
-        if c.ground_truth or c.predictions:
+    for ap in report.per_class:
+        if ap.ground_truth or ap.predictions:
             print(
-                f"  {c.name:24s} AP@0.5 {show(c.ap50)}  gt {c.ground_truth}  pred {c.predictions}"
+                f"  {ap.name:24s} AP@0.5 {show(ap.ap50)}  gt {ap.ground_truth}  "
+                f"pred {ap.predictions}"
             )
     print(f"{report.seconds_per_image * 1000:.0f} ms per image")
     return 0

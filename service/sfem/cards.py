@@ -1,9 +1,9 @@
-"""The model cards of the SFEM detectors, and their network configs, without torch.
+"""The model card of the SFEM detectors, and their network config, without torch.
 
-``card.json`` beside every trained model says what it detects and how to feed it: the
-box detectors' ``ModelCard`` (``network.py``) and the dense ones' ``DenseModelCard``
-(``dense.py``). The service reads them to serve a folder on onnxruntime, so they live here,
-apart from the networks: serving needs neither torch nor the training code.
+``card.json`` beside every trained model (``DenseModelCard``) says what it detects, how to
+feed it and what it measured. The service reads it to serve a folder on onnxruntime, so it
+lives here, apart from the network (``dense.py``): serving needs neither torch nor the
+training code.
 """
 
 from __future__ import annotations
@@ -18,30 +18,6 @@ from pydantic import BaseModel, Field, model_validator
 
 from service.sfem.vocabulary import CROSSING_TYPES, SEAM_TYPES
 from sis_contract.files import atomic_write_text
-
-# Version of the dicts saved in checkpoint.pt / last.pt / best.pt (torch files, no JSON).
-CHECKPOINT_VERSION = 1
-
-
-class DetectorConfig(BaseModel):
-    """Width, depth and output stride of the detector; saved in every model card."""
-
-    num_classes: int = Field(ge=1, description="16 for the SLE, 3 for the SCDs")
-    base_channels: int = Field(16, ge=2, description="Channels at stride 2; doubled per stage")
-    depth: int = Field(1, ge=1, description="Bottlenecks per C2f block")
-    stride: Literal[4, 8] = Field(8, description="Output stride of the head")
-    head_channels: int = Field(64, ge=4, description="Hidden channels of each head branch")
-
-    @property
-    def widths(self) -> tuple[int, int, int, int, int]:
-        """Channels at strides 2, 4, 8, 16, 32."""
-        c = self.base_channels
-        return (c, 2 * c, 4 * c, 8 * c, 16 * c)
-
-    @property
-    def out_channels(self) -> int:
-        """Heatmap (one per class) + size (w, h) + offset (dx, dy)."""
-        return self.num_classes + 4
 
 
 class _Card(BaseModel):
@@ -77,27 +53,7 @@ class _Card(BaseModel):
             raise ValueError(f"invalid model card {path}: {exc}") from exc
 
 
-class ModelCard(_Card):
-    """``card.json`` beside every trained box detector: what it detects and how to feed it."""
-
-    format: Literal["sis-detector"] = "sis-detector"
-    task: Literal["sle", "scd1", "scd2"]
-    class_names: list[str]
-    config: DetectorConfig
-    best_val_loss: float | None = None
-    score_threshold: float = Field(0.3, ge=0, le=1, description="Decoding's minimum confidence")
-
-    @model_validator(mode="after")
-    def _one_name_per_class(self) -> ModelCard:
-        if len(self.class_names) != self.config.num_classes:
-            raise ValueError(
-                f"{len(self.class_names)} class names for {self.config.num_classes} classes"
-            )
-        return self
-
-
-# --- dense models ----------------------------------------------------------------------
-
+# Version of the dicts saved in checkpoint.pt / last.pt (torch files, no JSON).
 DENSE_CHECKPOINT_VERSION = 1
 
 
@@ -182,7 +138,7 @@ def file_sha256(path: Path) -> str:
 
 
 def is_dense_folder(folder: Path) -> bool:
-    """Whether ``folder/card.json`` is a dense model's card (not a box detector's)."""
+    """Whether ``folder/card.json`` is a dense model's card."""
     try:
         return json.loads((Path(folder) / "card.json").read_bytes()).get("format") == (
             "sis-dense-detector"

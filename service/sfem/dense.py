@@ -32,13 +32,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from service.sfem.blocks import SPPF, C2f, Conv
+
 # the card and its config need no torch: they live in cards.py, which the service loads
 from service.sfem.cards import DENSE_CHECKPOINT_VERSION as DENSE_CHECKPOINT_VERSION
 from service.sfem.cards import DenseConfig
 from service.sfem.cards import DenseModelCard as DenseModelCard
 from service.sfem.cards import DenseTask as DenseTask
 from service.sfem.cards import is_dense_folder as is_dense_folder
-from service.sfem.network import SPPF, C2f, Conv, focal_loss
 
 HEATMAP_PRIOR = 0.05
 CROSSING_WEIGHT = 2.0
@@ -101,6 +102,20 @@ class DenseSeamNet(nn.Module):
 
 
 # --- losses ----------------------------------------------------------------------------------
+
+
+def focal_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """CenterNet's penalty-reduced pixel-wise focal loss (α = 2, β = 4), per object.
+
+    ``target`` is the Gaussian-splatted heatmap, exactly 1 at object centres; negatives
+    near a centre are down-weighted by (1 − target)^4.
+    """
+    pred = torch.sigmoid(logits).clamp(1e-4, 1 - 1e-4)
+    positive = target.eq(1).float()
+    pos_loss = -torch.log(pred) * (1 - pred) ** 2 * positive
+    neg_loss = -torch.log(1 - pred) * pred**2 * (1 - target) ** 4 * (1 - positive)
+    num_pos = positive.sum().clamp(min=1.0)
+    return (pos_loss.sum() + neg_loss.sum()) / num_pos
 
 
 def seam_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

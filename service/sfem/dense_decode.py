@@ -36,6 +36,23 @@ GATE_ON_FRACTION = 0.5  # share of a segment's points that must lie on the garme
 _STEPS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
 
 
+@dataclass(frozen=True)
+class Detection:
+    """One decoded crossing: class index, confidence, centre and box size in pixels."""
+
+    cls: int
+    score: float
+    cx: float
+    cy: float
+    w: float
+    h: float
+
+
+def detections_from_rows(rows: np.ndarray) -> list[Detection]:
+    """(K, 6) decoded rows ``cls, score, cx, cy, w, h`` → ``Detection`` objects."""
+    return [Detection(int(r[0]), *(float(v) for v in r[1:6])) for r in rows]
+
+
 def sigmoid(x: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-np.asarray(x, dtype=np.float64)))
 
@@ -315,10 +332,7 @@ def gate_by_garment(
 
     kept = []
     if segments:  # the share of n evenly spaced points on the gate, n from the length
-        x1, y1, x2, y2 = (
-            np.array([getattr(seg, name) for seg, _ in segments])
-            for name in ("x1", "y1", "x2", "y2")
-        )
+        x1, y1, x2, y2 = np.array([(seg.x1, seg.y1, seg.x2, seg.y2) for seg, _ in segments]).T
         counts = np.maximum(2, (np.hypot(x2 - x1, y2 - y1) / stride).astype(np.int64) + 1)
         inside = on(linspace_many(x1, x2, counts), linspace_many(y1, y2, counts))
         starts = np.cumsum(counts) - counts

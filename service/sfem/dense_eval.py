@@ -14,7 +14,7 @@ SCD2's on the seam-map drawn from the SLE's own segments, merged. Reported:
 - **seam-line IoU per seam type**: both sides restricted to one type, over the images where
   that type is labelled or predicted.
 - **mAP@0.5 per class** of the 16 oriented classes: the predicted segments classed by
-  Algorithm 1 in model-input pixels against the ground-truth boxes (``segment_targets``).
+  Algorithm 1 in model-input pixels against the ground-truth boxes (``segment_boxes``).
 - **garment IoU** of a model with a garment head (the gate of its detections): its map at
   0.5 against the labelled mask, on the model's output grid.
 """
@@ -32,20 +32,26 @@ from pydantic import BaseModel, Field
 from tqdm import tqdm
 
 from service.sfem.cpu import cpu_description
-from service.sfem.data import segment_targets
 from service.sfem.dataset import load_dataset
-from service.sfem.evaluate import (
-    ClassAP,
+from service.sfem.geometry import SegmentLabel, segment_boxes, segment_to_box, simplify_polyline
+from service.sfem.merge import merge_crossings
+from service.sfem.metrics import (
     average_precision,
     match_boxes,
     match_crossings,
     precision_recall,
     seam_line_iou,
 )
-from service.sfem.geometry import SegmentLabel, segment_to_box, simplify_polyline
-from service.sfem.inference import Letterbox, SeamPipeline, detections_to_crossings
-from service.sfem.merge import merge_crossings
+from service.sfem.pipeline import SeamPipeline, detections_to_crossings
+from service.sfem.runtime import Letterbox
 from service.sfem.vocabulary import CROSSING_TYPES, NUM_SLE_CLASSES, SEAM_TYPES, sle_class_name
+
+
+class ClassAP(BaseModel):
+    name: str
+    ap50: float | None = Field(description="None when the class has no ground truth")
+    ground_truth: int
+    predictions: int
 
 
 class CrossingScore(BaseModel):
@@ -62,7 +68,7 @@ class SeamTypeScore(BaseModel):
 
 
 class PipelineReport(BaseModel):
-    """``sis evaluate-detector`` of a served pipeline on one dataset."""
+    """``sis evaluate-sfem`` of a served pipeline on one dataset."""
 
     format: Literal["sis-sfem-evaluation"] = "sis-sfem-evaluation"
     version: Literal[1] = 1
@@ -117,7 +123,7 @@ def evaluate_pipeline(
     items = list(dataset)[:limit] if limit else list(dataset)
     if not items:
         raise ValueError(f"dataset {data_dir} has no images")
-    sle = pipeline.models["sle"]
+    sle = pipeline.model("sle")
     imgsz = sle.card.imgsz
     lam = sle.card.lambda_thres
     ious, baseline, garment_ious = [], [], []
@@ -176,35 +182,35 @@ def evaluate_pipeline(
                 for c in result.crossings
             ]
         ).reshape(-1, 4)
-        for t in range(len(CROSSING_TYPES)):
-            merged_counts[t] += match_crossings(
-                rows[rows[:, 0] == t], gt_c[gt_c[:, 0] == t], thickness
+        for k in range(len(CROSSING_TYPES)):
+            merged_counts[k] += match_crossings(
+                rows[rows[:, 0] == k], gt_c[gt_c[:, 0] == k], thickness
             )
         # SCD1 alone, on the image
         scd1 = pipeline.models["scd1"]
         if scd1 is not None:
-            analysed = scd1.analyse(image) if hasattr(scd1, "analyse") else None
-            found = analysed.crossings if analysed is not None else scd1.detect(image)
-            if analysed is not None and analysed.garment_prob is not None and mask is not None:
+            analysed = scd1.analyse(image)
+            found = analysed.crossings
+            if analysed.garment_prob is not None and mask is not None:
                 garment_ious.append(grid_iou(analysed.garment_prob >= 0.5, mask, analysed))
             c1 = detections_to_crossings(found)
             c1 = merge_crossings(c1, per_type=pipeline.crossings_per_type)
-            r1 = np.array(
+            rows1 = np.array(
                 [[CROSSING_TYPES.index(c["type"]), c["confidence"], c["x"], c["y"]] for c in c1]
             ).reshape(-1, 4)
-            scd1_counts += match_crossings(r1, gt_c, thickness)
-            count_by_type(scd1_typed, r1, gt_c, thickness)
+            scd1_counts += match_crossings(rows1, gt_c, thickness)
+            count_by_type(scd1_typed, rows1, gt_c, thickness)
         # SCD2 alone, on the seam-map: the candidates of the Ab-SI ablation
         if pipeline.models["scd2"] is not None:
             c2 = pipeline.detect(image, crossings_only=True).crossings
             scd2_found += len(c2)
-            r2 = np.array(
+            rows2 = np.array(
                 [[CROSSING_TYPES.index(c["type"]), c["confidence"], c["x"], c["y"]] for c in c2]
             ).reshape(-1, 4)
-            count_by_type(scd2_typed, r2, gt_c, thickness)
+            count_by_type(scd2_typed, rows2, gt_c, thickness)
         # mAP@0.5 in model-input pixels, Algorithm 1 on both sides
         box = Letterbox.fit(w, h, imgsz)
-        gt_boxes = segment_targets(gt_segments, box.matrix, imgsz, lam)
+        gt_boxes = segment_boxes(gt_segments, box.matrix, imgsz, lam)
         gt_per_class += np.bincount(gt_boxes[:, 0].astype(int), minlength=NUM_SLE_CLASSES)
         pred_rows = []
         for s in result.segments:
@@ -238,11 +244,11 @@ def evaluate_pipeline(
             )
         )
     aps = [c.ap50 for c in per_class if c.ap50 is not None]
-    total = sum(merged_counts.values())
+    total = np.sum(list(merged_counts.values()), axis=0)
     precision, recall = precision_recall(*total.tolist())
     p1, r1 = precision_recall(*scd1_counts.tolist())
     by_type = scores_by_type(merged_counts, gt_per_type)
-    p2, r2 = precision_recall(*sum(scd2_typed.values()).tolist())
+    p2, r2 = precision_recall(*np.sum(list(scd2_typed.values()), axis=0).tolist())
     has_scd2 = pipeline.models["scd2"] is not None
     return PipelineReport(
         models={k: (str(v.folder) if v is not None else None) for k, v in pipeline.models.items()},

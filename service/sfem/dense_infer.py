@@ -17,28 +17,32 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 
-from service.sfem.cards import DenseModelCard, is_dense_folder
+from service.sfem.cards import DenseModelCard
 from service.sfem.cpu import cpu_description
-from service.sfem.dense_decode import Decoding, decode_all, decode_maps
+from service.sfem.dense_decode import (
+    Decoding,
+    Detection,
+    decode_all,
+    decode_maps,
+    detections_from_rows,
+)
 from service.sfem.garment import GarmentMap, garment_regions
 from service.sfem.geometry import SegmentLabel, segment_to_box
-from service.sfem.inference import (
+from service.sfem.probe import ProbeError, probe_difference
+from service.sfem.runtime import (
     CPU_PROVIDER,
     Backend,
-    Detection,
     Letterbox,
     ModelLoadError,
     cuda_available,
-    detections_from_rows,
     load_torch_checkpoint,
     onnx_session,
     to_input,
 )
-from service.sfem.probe import ProbeError, probe_difference
 from service.sfem.vocabulary import split_sle_class
 
 log = logging.getLogger(__name__)
@@ -291,21 +295,3 @@ def to_original_segment(seg: SegmentLabel, box: Letterbox) -> SegmentLabel:
         (seg.x2 - box.pad_x) / box.scale,
         (seg.y2 - box.pad_y) / box.scale,
     )
-
-
-def load_detector(
-    folder: Path,
-    threads: int = 2,
-    precision: Precision = "float",
-    providers: tuple[str, ...] = (CPU_PROVIDER,),
-) -> Any:
-    """A box ``Detector`` or a ``DenseDetector``, whichever the folder's card describes, on
-    onnxruntime's ``providers``; a dense folder's 8-bit network is served at precision int8
-    when its card names one."""
-    from service.sfem.inference import Detector
-
-    if is_dense_folder(folder):
-        return DenseDetector(
-            folder, backend="onnx", threads=threads, precision=precision, providers=providers
-        )
-    return Detector(folder, backend="onnx", threads=threads, providers=providers)

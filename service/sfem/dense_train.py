@@ -60,9 +60,9 @@ from service.sfem.dense import (
 )
 from service.sfem.dense_decode import Decoding, decode_maps, sigmoid
 from service.sfem.device import Precision, device_name, resolve_device
-from service.sfem.evaluate import match_crossings, precision_recall, seam_line_iou
 from service.sfem.geometry import SegmentLabel, clip_segment, transform_segment
-from service.sfem.inference import warp_image
+from service.sfem.metrics import match_crossings, precision_recall, seam_line_iou
+from service.sfem.runtime import warp_image
 from service.sfem.vocabulary import CROSSING_TYPES, SEAM_TYPES
 from sis_contract.files import atomic_write_bytes
 

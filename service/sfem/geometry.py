@@ -38,8 +38,8 @@ class OrientedBox:
     def __post_init__(self) -> None:
         split_sle_class(self.cls)  # raises on a class outside 0..15
         object.__setattr__(self, "cls", int(self.cls))
-        for name in ("cx", "cy", "w", "h"):
-            value = float(getattr(self, name))
+        for name, field in (("cx", self.cx), ("cy", self.cy), ("w", self.w), ("h", self.h)):
+            value = float(field)
             if not math.isfinite(value):
                 raise ValueError(f"box field {name} must be finite, got {value}")
             object.__setattr__(self, name, value)
@@ -262,3 +262,17 @@ def clip_segment(seg: SegmentLabel, width: float, height: float) -> SegmentLabel
 def polyline_segments(type: str, points: np.ndarray, max_deviation_px: float) -> list[SegmentLabel]:
     """A curved seam of type ``type`` as straight ``SegmentLabel``s (``simplify_polyline``)."""
     return [SegmentLabel(type, *ends) for ends in simplify_polyline(points, max_deviation_px)]
+
+
+def segment_boxes(
+    segments: list[SegmentLabel], matrix: np.ndarray, imgsz: int, lambda_thres: float
+) -> np.ndarray:
+    """(N, 5) rows ``cls, cx, cy, w, h`` in input pixels: each segment moved by ``matrix``,
+    clipped to the ``imgsz`` square and classed by Algorithm 1 (those it drops left out)."""
+    rows = []
+    for seg in segments:
+        moved = clip_segment(transform_segment(seg, matrix), imgsz, imgsz)
+        box = None if moved is None else segment_to_box(moved, lambda_thres)
+        if box is not None:
+            rows.append([box.cls, box.cx, box.cy, box.w, box.h])
+    return np.array(rows, dtype=np.float64).reshape(-1, 5)

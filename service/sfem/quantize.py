@@ -35,9 +35,9 @@ import numpy as np
 from service.sfem.cards import DenseModelCard, file_sha256
 from service.sfem.cpu import cpu_description
 from service.sfem.dense_decode import Decoding, decode_all, sigmoid
-from service.sfem.evaluate import seam_line_iou
-from service.sfem.inference import ModelLoadError, onnx_session, to_input
+from service.sfem.metrics import seam_line_iou
 from service.sfem.probe import record_probe
+from service.sfem.runtime import ModelLoadError, onnx_session, to_input
 
 INT8_FILE = "model-int8.onnx"
 INPUT_NAME = "images"
@@ -185,7 +185,7 @@ def quantize_folder(
             quant_format=QuantFormat.QDQ,
             per_channel=True,
             activation_type=QuantType.QUInt8,
-            weight_type=getattr(QuantType, weight_name),
+            weight_type=QuantType[weight_name],
             reduce_range=reduce_range,
             calibrate_method=CalibrationMethod.MinMax,
             nodes_to_exclude=exclude,

@@ -12,7 +12,7 @@ import torch
 
 from service.sfem.cards import DenseModelCard
 from service.sfem.dense_infer import DenseDetector
-from service.sfem.inference import SeamPipeline
+from service.sfem.pipeline import SeamPipeline
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_quantize import make_folder

@@ -1,7 +1,9 @@
-"""The detectors' training data: letterbox, augmentation with recategorisation, targets."""
+"""The detectors' training data: letterbox, augmentation with recategorisation, seam-maps;
+and the tiny datasets and model folders other tests build on."""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import cv2
@@ -10,17 +12,8 @@ import pytest
 import torch
 from PIL import Image
 
-from service.sfem.data import (
-    Augmentation,
-    SeamDataset,
-    class_names,
-    crossing_targets,
-    make_targets,
-    photometric,
-    read_samples,
-    sample_geometry,
-    segment_targets,
-)
+from service.sfem.cards import DenseConfig, DenseModelCard
+from service.sfem.data import Augmentation, photometric, read_samples, sample_geometry, source_image
 from service.sfem.dataset import (
     CrossingItem,
     DatasetInfo,
@@ -29,12 +22,12 @@ from service.sfem.dataset import (
     write_dataset_info,
     write_labels,
 )
-from service.sfem.geometry import SegmentLabel
-from service.sfem.inference import Letterbox, warp_image
-from service.sfem.network import DetectorConfig, SeamDetector
+from service.sfem.dense import DenseSeamNet
+from service.sfem.dense_train import export_folder
+from service.sfem.geometry import SegmentLabel, segment_boxes
+from service.sfem.runtime import Letterbox, warp_image
 from service.sfem.seam_map import SEAM_COLOURS
-from service.sfem.train import save_model_folder
-from service.sfem.vocabulary import sle_class
+from service.sfem.vocabulary import CROSSING_TYPES, SEAM_TYPES, sle_class
 
 # Per image: one long solid seam, one dotted seam and a shoulder crossing where they meet.
 LINE_COLOURS = {"solid": (20, 20, 20), "dotted": (240, 240, 240)}
@@ -88,21 +81,47 @@ def write_tiny_dataset(
 _TINY_MODELS: dict[str, Path] = {}
 
 
-def tiny_models(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Random-weight 64 px sle, scd1 and scd2 model folders, exported once per session.
+def tiny_dense_folder(folder: Path, task: str, seed: int) -> Path:
+    """A random-weight 64 px dense model folder of ``task``, exported as training does.
 
-    Their card's score threshold is 0, so that every decoded peak is a detection.
+    Its thresholds are the lowest a card takes and its garment head is sure of cloth
+    everywhere, so that every peak is a crossing, nearly every cell a seam and the whole
+    image garment: the decoders, the gate and the placement on cloth run on all of it.
     """
+    torch.manual_seed(seed)
+    sle = task == "sle+scd1"
+    config = DenseConfig(
+        base_channels=4, head_channels=8, seam_types=len(SEAM_TYPES) if sle else 0, garment=sle
+    )
+    card = DenseModelCard(
+        task=task,
+        seam_types=list(SEAM_TYPES) if sle else [],
+        crossing_types=list(CROSSING_TYPES),
+        config=config,
+        imgsz=64,
+        lambda_thres=4.0,
+        min_segment_px=4.0,
+        seam_threshold=0.01,
+        crossing_threshold=0.01,
+    )
+    net = DenseSeamNet(config).eval()
+    if net.garment_head is not None:
+        with torch.no_grad():
+            net.garment_head[-1].bias.fill_(12.0)
+    export_folder(net, folder, card)
+    return folder
+
+
+def tiny_models(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Random-weight 64 px dense model folders, exported once per session: ``sle``, ``scd1``
+    (a copy of ``sle`` in a folder of its own, so that SCD1 runs on its own) and ``scd2``."""
     if "root" in _TINY_MODELS:
         return _TINY_MODELS["root"]
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("models")
-    for seed, (task, num_classes) in enumerate((("sle", 16), ("scd1", 3), ("scd2", 3))):
-        torch.manual_seed(seed)
-        model = SeamDetector(
-            DetectorConfig(num_classes=num_classes, base_channels=4, head_channels=8)
-        )
-        save_model_folder(model, root / task, task, 64, 4.0, score_threshold=0.0)
+    tiny_dense_folder(root / "sle", "sle+scd1", 0)
+    shutil.copytree(root / "sle", root / "scd1")
+    tiny_dense_folder(root / "scd2", "scd2", 1)
     _TINY_MODELS["root"] = root
     return root
 
@@ -123,13 +142,13 @@ def test_no_augmentation_is_the_letterbox():
 def test_hflip_recategorises_from_the_endpoints():
     down = SegmentLabel("solid", 10, 10, 30, 30)  # top-left → bottom-right
     flip = np.array([[-1.0, 0, 64], [0, 1, 0], [0, 0, 1]])
-    (row,) = segment_targets([down], flip, 64, lambda_thres=4)
+    (row,) = segment_boxes([down], flip, 64, lambda_thres=4)
     assert int(row[0]) == sle_class("solid", "up_diagonal")
     np.testing.assert_allclose(row[1:], [44, 20, 20, 20])
     # a quarter turn makes a horizontal seam vertical, with ŵ = int(h/2) from Algorithm 1
     horizontal = SegmentLabel("dotted", 10, 32, 50, 33)
     quarter = np.array([[0.0, 1, 0], [-1, 0, 64], [0, 0, 1]])
-    (row,) = segment_targets([horizontal], quarter, 64, lambda_thres=4)
+    (row,) = segment_boxes([horizontal], quarter, 64, lambda_thres=4)
     assert int(row[0]) == sle_class("dotted", "vertical")
     np.testing.assert_allclose(row[1:], [32.5, 34, 20, 40])
 
@@ -137,31 +156,9 @@ def test_hflip_recategorises_from_the_endpoints():
 def test_segments_are_clipped_and_dropped_outside():
     inside_part = SegmentLabel("solid", -20, 10, 20, 10)
     outside = SegmentLabel("solid", -30, 5, -10, 5)
-    rows = segment_targets([inside_part, outside], np.eye(3), 64, lambda_thres=4)
+    rows = segment_boxes([inside_part, outside], np.eye(3), 64, lambda_thres=4)
     assert len(rows) == 1
     np.testing.assert_allclose(rows[0, 1:], [10, 10, 20, 10])  # [0, 20] after clipping
-
-
-def test_crossings_follow_the_map_and_leave_with_their_centre():
-    boxes = np.array([[1, 10, 20, 4, 6], [2, 60, 60, 4, 4]], dtype=float)
-    quarter = np.array([[0.0, 1, 0], [-1, 0, 64], [0, 0, 1]])
-    moved = crossing_targets(boxes, quarter, 64)
-    np.testing.assert_allclose(moved, [[1, 20, 54, 6, 4], [2, 60, 4, 4, 4]])
-    shifted = crossing_targets(boxes, np.array([[1.0, 0, 10], [0, 1, 0], [0, 0, 1]]), 64)
-    assert shifted[:, 0].tolist() == [1]
-
-
-def test_make_targets_of_a_known_box():
-    targets = make_targets(np.array([[2, 37.0, 21.0, 64.0, 160.0]]), 3, 256, 8)
-    heat = targets["heatmap"]
-    assert heat.shape == (3, 32, 32)
-    assert heat[2, 2, 4] == 1.0 and heat[2].max() == 1.0 and heat[:2].max() == 0.0
-    assert targets["mask"].sum() == 1 and targets["mask"][0, 2, 4] == 1
-    np.testing.assert_allclose(targets["offset"][:, 2, 4], [37 / 8 - 4, 21 / 8 - 2])
-    np.testing.assert_allclose(targets["size"][:, 2, 4], [np.log(8), np.log(20)], rtol=1e-6)
-    # the Gaussian is elliptic: σ = 0.54·side/6 cells, at least 0.8, wider along y here
-    np.testing.assert_allclose(heat[2, 3, 4], np.exp(-1 / (2 * (0.54 * 20 / 6) ** 2)), rtol=1e-6)
-    np.testing.assert_allclose(heat[2, 2, 5], np.exp(-1 / (2 * 0.8**2)), rtol=1e-6)
 
 
 def test_photometric_none_is_identity_and_full_changes_pixels():
@@ -173,48 +170,40 @@ def test_photometric_none_is_identity_and_full_changes_pixels():
 
 
 def test_augmented_image_and_labels_move_together(tiny: Path):
-    """Wherever the geometry puts the dark solid seam, its target box centre is on it."""
+    """Wherever the geometry puts the dark solid seam, its moved box centre is on it."""
     samples = read_samples(tiny)
     aug = Augmentation(brightness=0, contrast=0, hue_deg=0, saturation=0, blur=0, noise=0)
-    data = SeamDataset(samples, "sle", 128, 8, lambda_thres=4, augmentation=aug, seed=3)
     checked = 0
     for epoch in range(4):
-        data.set_epoch(epoch)
         for index, sample in enumerate(samples):
             rng = np.random.default_rng((3, epoch, index))
             matrix = sample_geometry(rng, sample.width, sample.height, 128, aug)
-            image = warp_image(data.source_image(sample), matrix, 128)
-            rows = segment_targets(sample.segments[:1], matrix, 128, 4)
+            image = warp_image(source_image(sample, "sle"), matrix, 128)
+            rows = segment_boxes(sample.segments[:1], matrix, 128, 4)
             if not len(rows):
                 continue
             x, y = int(rows[0, 1]), int(rows[0, 2])
             assert image[y - 1 : y + 2, x - 1 : x + 2].min() < 60  # on the dark line
             checked += 1
-            tensor, targets = data[index]
-            assert tensor.shape == (3, 128, 128) and targets["heatmap"].shape == (16, 16, 16)
     assert checked >= 12
 
 
 def test_scd2_sees_the_ground_truth_seam_map(tiny: Path):
     samples = read_samples(tiny)
-    data = SeamDataset(samples, "scd2", 64, 8, lambda_thres=4)
-    seam_map = data.source_image(samples[0])
+    seam_map = source_image(samples[0], "scd2")
     assert (seam_map.reshape(-1, 3) == SEAM_COLOURS["solid"]).all(axis=1).any()
-    _, targets = data[0]
-    assert targets["heatmap"].shape == (3, 8, 8) and targets["mask"].sum() == 1
-    assert class_names("scd2") == ["shoulder", "bottom_hem", "neck_point"]
+    assert (
+        not (source_image(samples[0], "sle").reshape(-1, 3) == SEAM_COLOURS["solid"])
+        .all(axis=1)
+        .any()
+    )
 
 
 def test_bad_inputs_are_named(tiny: Path):
     samples = read_samples(tiny)
-    with pytest.raises(ValueError, match="unknown task"):
-        SeamDataset(samples, "scd3", 64, 8, lambda_thres=4)
-    with pytest.raises(ValueError, match="multiple of 32"):
-        SeamDataset(samples, "sle", 100, 8, lambda_thres=4)
     (tiny / "images" / "img00.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
-    data = SeamDataset(samples, "sle", 64, 8, lambda_thres=4)
     with pytest.raises(ValueError, match=r"cannot read image .*img00\.png"):
-        data[0]
+        source_image(samples[0], "sle")
     Image.new("RGB", (10, 10)).save(tiny / "images" / "img01.png")
     with pytest.raises(ValueError, match="img01: image is 10x10 but its labels say 64x48"):
-        data[1]
+        source_image(samples[1], "sle")

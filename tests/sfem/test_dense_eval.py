@@ -12,7 +12,8 @@ import pytest
 
 from service.sfem.dataset import load_dataset
 from service.sfem.dense_eval import evaluate_pipeline, grid_iou, outline_segments
-from service.sfem.inference import Letterbox, SeamResult
+from service.sfem.pipeline import SeamResult
+from service.sfem.runtime import Letterbox
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_data_sfem import write_tiny_dataset
@@ -42,6 +43,9 @@ class OraclePipeline:
         }
         self.images = iter(sorted(self.labels))
         self.current = None
+
+    def model(self, name: str):
+        return self.models[name]
 
     def detect(self, image, crossings_only: bool = False):
         if crossings_only:  # SCD2 alone, on the image detect() was last called with

@@ -12,7 +12,14 @@ import numpy as np
 import pytest
 import torch
 
-from service.sfem.dense import DenseConfig, DenseModelCard, DenseSeamNet, is_dense_folder
+from service.sfem.dense import (
+    DenseConfig,
+    DenseModelCard,
+    DenseSeamNet,
+    focal_loss,
+    is_dense_folder,
+)
+from service.sfem.dense_config import DenseTrainConfig
 from service.sfem.dense_decode import (
     decode_crossings,
     decode_seams,
@@ -22,18 +29,18 @@ from service.sfem.dense_decode import (
     split_by_type,
     trace_skeleton,
 )
-from service.sfem.dense_infer import DenseDetector, load_detector
-from service.sfem.dense_train import (
-    DenseTrainConfig,
+from service.sfem.dense_infer import DenseDetector
+from service.sfem.dense_targets import (
     crossing_targets,
     garment_of,
     garment_target,
     seam_targets,
     split_by_garment,
-    train_dense,
 )
+from service.sfem.dense_train import train_dense
 from service.sfem.geometry import SegmentLabel
-from service.sfem.inference import SeamPipeline
+from service.sfem.loading import load_detector
+from service.sfem.pipeline import SeamPipeline
 from service.sfem.vocabulary import SEAM_TYPES
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -75,6 +82,17 @@ def test_crossing_target_is_one_at_the_nearest_cell_only():
     assert np.argwhere(heat[1] == 1).tolist() == [[4, 7]]  # (18/4 − .5, 30/4 − .5) rounded
     assert heat[0].max() == 0 and heat[2].max() == 0
     assert 0 < heat[1, 4, 8] < 1
+
+
+def test_focal_loss_prefers_the_right_heatmap():
+    target = torch.zeros(1, 2, 4, 4)
+    target[0, 1, 2, 2] = 1.0
+    target[0, 1, 2, 3] = 0.5
+    right = torch.full_like(target, -8.0)
+    right[0, 1, 2, 2] = 8.0
+    wrong = torch.full_like(target, -8.0)
+    wrong[0, 0, 0, 0] = 8.0
+    assert focal_loss(right, target) < 1e-3 < focal_loss(wrong, target)
 
 
 # --- decoding -----------------------------------------------------------------------------------
@@ -324,8 +342,9 @@ def test_training_the_garment_head_needs_masks(tmp_path):
 
 
 def test_pipeline_drops_scd2_crossings_off_the_garment(trained):
+    from service.sfem.dense_decode import Detection
     from service.sfem.dense_infer import DenseOutput
-    from service.sfem.inference import Detection, Letterbox
+    from service.sfem.runtime import Letterbox
 
     out, _ = trained
     sle = load_detector(out)
@@ -449,14 +468,14 @@ def test_pipeline_runs_a_shared_sle_scd1_network_once(trained, data, tmp_path):
 def test_a_dense_scd2_cannot_serve_as_the_sle(trained, data, tmp_path):
     scd2_out = tmp_path / "scd2"
     quiet_train(tiny(data, scd2_out, task="scd2", epochs=1))
-    from service.sfem.inference import ModelLoadError
+    from service.sfem.runtime import ModelLoadError
 
     with pytest.raises(ModelLoadError, match="scd2 model"):
         SeamPipeline(sle=load_detector(scd2_out))
 
 
 def test_a_corrupt_card_is_a_load_error(tmp_path):
-    from service.sfem.inference import ModelLoadError
+    from service.sfem.runtime import ModelLoadError
 
     (tmp_path / "card.json").write_text('{"format": "sis-dense-detector", "task": 3}')
     with pytest.raises(ModelLoadError, match="invalid model card"):

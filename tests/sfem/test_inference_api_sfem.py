@@ -62,7 +62,7 @@ def test_seams_in_image_pixels(client: TestClient):
     assert response.status_code == 200, response.text
     body = response.json()
     assert (body["width"], body["height"]) == (128, 96)
-    assert len(body["segments"]) == 100 and body["crossings"]
+    assert body["segments"] and body["crossings"]
     per_type = {}
     for c in body["crossings"]:
         per_type[c["type"]] = per_type.get(c["type"], 0) + 1

@@ -15,10 +15,11 @@ from fastapi.testclient import TestClient
 from pydantic import ValidationError
 
 from service.api.app import create_app
+from service.api.perception import pipeline_from_settings
 from service.resources import models_dir
 from service.settings import Settings
-from service.sfem.dense_infer import load_detector
-from service.sfem.inference import CPU_PROVIDER, CUDA_PROVIDER, SeamPipeline, onnx_providers
+from service.sfem.loading import load_detector
+from service.sfem.runtime import CPU_PROVIDER, CUDA_PROVIDER, onnx_providers
 
 CPU_ONLY = [CPU_PROVIDER]
 WITH_CUDA = ["TensorrtExecutionProvider", CUDA_PROVIDER, CPU_PROVIDER]
@@ -109,9 +110,9 @@ def test_on_cuda_a_folder_serves_its_float_network(offers, tmp_path):
         onnx_threads=1,
     )
     with pytest.warns(UserWarning, match="CUDAExecution"):
-        pipeline = SeamPipeline.from_settings(settings)
+        pipeline = pipeline_from_settings(settings)
     assert {d.onnx_file.name for d in pipeline.models.values()} == {"model.onnx"}
     cpu = Settings(**{**settings.model_dump(), "sfem_provider": "cpu"})
-    assert {d.onnx_file.name for d in SeamPipeline.from_settings(cpu).models.values()} == {
+    assert {d.onnx_file.name for d in pipeline_from_settings(cpu).models.values()} == {
         "model-int8.onnx"
     }

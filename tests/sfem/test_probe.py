@@ -16,9 +16,9 @@ from service.resources import models_dir
 from service.sfem.cards import DenseModelCard, file_sha256
 from service.sfem.cpu import cpu_description
 from service.sfem.dense_infer import DenseDetector
-from service.sfem.inference import ModelLoadError
 from service.sfem.probe import PROBE_IMAGE, PROBE_OUTPUTS, probe_difference, probe_input
 from service.sfem.quantize import INT8_FILE, MAX_PROB_DIFF, quantize_folder
+from service.sfem.runtime import ModelLoadError
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_data_sfem import write_tiny_dataset

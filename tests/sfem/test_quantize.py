@@ -13,14 +13,16 @@ import pytest
 import torch
 from PIL import Image
 
+from service.api.perception import pipeline_from_settings
 from service.cli import main
 from service.settings import Settings
 from service.sfem.dataset import load_dataset
 from service.sfem.dense import DenseConfig, DenseModelCard, DenseSeamNet
-from service.sfem.dense_infer import DenseDetector, load_detector
+from service.sfem.dense_infer import DenseDetector
 from service.sfem.dense_train import export_folder
-from service.sfem.inference import ModelLoadError, SeamPipeline
+from service.sfem.loading import load_detector
 from service.sfem.quantize import INT8_FILE, MAX_PROB_DIFF, QuantizationError, quantize_folder
+from service.sfem.runtime import ModelLoadError
 from service.sfem.vocabulary import CROSSING_TYPES, SEAM_TYPES
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -94,10 +96,10 @@ def test_the_int8_network_is_served_when_asked_and_follows_the_float_one(tmp_pat
         assert np.abs(prob_u - prob_v).max() <= 0.5
     # the settings choose: float unless told int8
     settings = Settings(data_dir=tmp_path, sle_model=str(folder), scd1_model=str(folder))
-    pipeline = SeamPipeline.from_settings(settings.model_copy(update={"scd2_model": None}))
+    pipeline = pipeline_from_settings(settings.model_copy(update={"scd2_model": None}))
     assert pipeline.models["sle"].onnx_file.name == "model.onnx"
     int8_settings = settings.model_copy(update={"scd2_model": None, "sfem_precision": "int8"})
-    assert SeamPipeline.from_settings(int8_settings).models["sle"].onnx_file.name == INT8_FILE
+    assert pipeline_from_settings(int8_settings).models["sle"].onnx_file.name == INT8_FILE
     assert load_detector(folder, precision="int8").onnx_file.name == INT8_FILE
 
 

@@ -12,13 +12,13 @@ from fastapi.testclient import TestClient
 from PIL import Image
 
 from service.api.app import create_app
+from service.api.perception import pipeline_from_settings
 from service.grasp.candidates import placement_maps
 from service.grasp.field import grasp_fields
 from service.resources import models_dir
 from service.settings import Settings
 from service.sfem.dense import DenseModelCard
 from service.sfem.dense_infer import DenseDetector
-from service.sfem.inference import SeamPipeline
 
 SHIPPED = ("sle_scd1", "scd2")
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -58,7 +58,7 @@ def test_every_shipped_file_matches_its_card(name):
 
 def test_the_defaults_load_the_shipped_models_sharing_one_network(shipped_env, tmp_path):
     settings = Settings(data_dir=tmp_path)
-    pipeline = SeamPipeline.from_settings(settings)
+    pipeline = pipeline_from_settings(settings)
     sle, scd1, scd2 = (pipeline.models[k] for k in ("sle", "scd1", "scd2"))
     assert isinstance(sle, DenseDetector) and sle.folder == models_dir() / "sle_scd1"
     assert scd1 is sle  # one forward pass serves the SLE and SCD1 heads
@@ -71,7 +71,7 @@ def test_the_defaults_load_the_shipped_models_sharing_one_network(shipped_env, t
 
 def test_a_model_folder_given_by_setting_overrides_the_shipped_one(shipped_env, tmp_path):
     with pytest.raises(Exception, match="model folder not found"):
-        SeamPipeline.from_settings(Settings(data_dir=tmp_path, scd2_model=str(tmp_path / "nope")))
+        pipeline_from_settings(Settings(data_dir=tmp_path, scd2_model=str(tmp_path / "nope")))
 
 
 @pytest.mark.parametrize("image_path", [SIM_IMAGE, REAL_IMAGE], ids=["sim", "real"])
@@ -107,7 +107,7 @@ def test_one_image_through_the_whole_pipeline(shipped_env, tmp_path, image_path)
         # fields /v1/grasp tries, neither point would move again.
         assert set(pair["moved_px"]) == {"left", "right"}
         settings = Settings(data_dir=tmp_path)
-        garment = SeamPipeline.from_settings(settings).detect(image).garment
+        garment = pipeline_from_settings(settings).detect(image).garment
         maps = placement_maps(
             garment.at(settings.grasp_garment_threshold), settings.grasp_place_threshold
         )
