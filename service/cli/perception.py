@@ -168,7 +168,8 @@ def fail(message: str) -> int:
 def run_train(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from service.sfem.dense_train import DenseTrainConfig, train_dense
+    from service.sfem.dense_config import DenseTrainConfig
+    from service.sfem.dense_train import train_dense
 
     scd2 = args.task == "scd2"
     imgsz = args.imgsz or (256 if scd2 else 512)
@@ -239,12 +240,10 @@ def run_export(args: argparse.Namespace) -> int:
 
     from service.sfem.data import read_samples
     from service.sfem.dense import DENSE_CHECKPOINT_VERSION, DenseModelCard, DenseSeamNet
-    from service.sfem.dense_train import (
-        DenseTrainConfig,
-        export_folder,
-        split_by_garment,
-        tune_thresholds,
-    )
+    from service.sfem.dense_config import DenseTrainConfig
+    from service.sfem.dense_targets import split_by_garment
+    from service.sfem.dense_validation import tune_thresholds
+    from service.sfem.export import export_folder
 
     last = args.folder / "last.pt"
     if not last.is_file():

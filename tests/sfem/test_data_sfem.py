@@ -23,7 +23,7 @@ from service.sfem.dataset import (
     write_labels,
 )
 from service.sfem.dense import DenseSeamNet
-from service.sfem.dense_train import export_folder
+from service.sfem.export import export_folder
 from service.sfem.geometry import SegmentLabel, segment_boxes
 from service.sfem.runtime import Letterbox, warp_image
 from service.sfem.seam_map import SEAM_COLOURS

@@ -37,7 +37,7 @@ from service.sfem.dense_targets import (
     seam_targets,
     split_by_garment,
 )
-from service.sfem.dense_train import train_dense
+from service.sfem.dense_train import cosine_with_warmup, train_dense
 from service.sfem.geometry import SegmentLabel
 from service.sfem.loading import load_detector
 from service.sfem.pipeline import SeamPipeline
@@ -82,6 +82,13 @@ def test_crossing_target_is_one_at_the_nearest_cell_only():
     assert np.argwhere(heat[1] == 1).tolist() == [[4, 7]]  # (18/4 − .5, 30/4 − .5) rounded
     assert heat[0].max() == 0 and heat[2].max() == 0
     assert 0 < heat[1, 4, 8] < 1
+
+
+def test_learning_rate_schedule_warms_up_then_falls_to_two_percent():
+    factor = cosine_with_warmup(10, 110)
+    assert factor(0) == pytest.approx(0.1) and factor(9) == pytest.approx(1.0)
+    assert factor(10) == pytest.approx(1.0) and factor(60) == pytest.approx(0.51)
+    assert factor(110) == pytest.approx(0.02) and factor(500) == pytest.approx(0.02)
 
 
 def test_focal_loss_prefers_the_right_heatmap():
@@ -507,7 +514,7 @@ def test_export_rewrites_the_served_folder_with_thresholds_chosen_on_validation(
     import shutil
 
     from service.cli import main
-    from service.sfem.dense_train import CROSSING_THRESHOLDS, SEAM_THRESHOLDS
+    from service.sfem.dense_validation import CROSSING_THRESHOLDS, SEAM_THRESHOLDS
 
     out, _ = trained
     folder = tmp_path / "copy"

@@ -10,7 +10,9 @@ import pytest
 import torch
 
 from service.cli import main
-from service.sfem.dense_train import DenseTrainConfig, epoch_draws, train_dense
+from service.sfem.dense_config import DenseTrainConfig
+from service.sfem.dense_targets import epoch_draws
+from service.sfem.dense_train import train_dense
 from service.sfem.device import resolve_device
 
 sys.path.insert(0, str(Path(__file__).parent))

@@ -75,7 +75,7 @@ def test_an_int8_network_that_disagrees_is_not_served_and_the_log_says_so(
     other = make_folder(tmp_path / "other")
     with torch.no_grad():
         from service.sfem.dense import DenseSeamNet
-        from service.sfem.dense_train import export_folder
+        from service.sfem.export import export_folder
 
         card = DenseModelCard.load(other)
         net = DenseSeamNet(card.config).eval()

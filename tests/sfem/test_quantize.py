@@ -19,7 +19,7 @@ from service.settings import Settings
 from service.sfem.dataset import load_dataset
 from service.sfem.dense import DenseConfig, DenseModelCard, DenseSeamNet
 from service.sfem.dense_infer import DenseDetector
-from service.sfem.dense_train import export_folder
+from service.sfem.export import export_folder
 from service.sfem.loading import load_detector
 from service.sfem.quantize import INT8_FILE, MAX_PROB_DIFF, QuantizationError, quantize_folder
 from service.sfem.runtime import ModelLoadError
