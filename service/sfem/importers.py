@@ -250,16 +250,16 @@ class _DatasetWriter:
             (images_dir / f"{name}{suffix}").write_bytes(source)
         else:
             shutil.copyfile(source, images_dir / f"{name}{suffix}")
-        mask, source = item.garment_mask(), "polygon"
+        mask, mask_source = item.garment_mask(), "polygon"
         if mask is None and self.coverage_masks:
-            mask, source = self._coverage_mask(image, name), "coverage"
+            mask, mask_source = self._coverage_mask(image, name), "coverage"
         if mask is not None:
             (self.staging / "masks").mkdir(exist_ok=True)
             Image.fromarray(mask).save(self.staging / "masks" / f"{name}.png")
-            meta = {**meta, "mask_source": source}
-            if source == "coverage":
+            meta = {**meta, "mask_source": mask_source}
+            if mask_source == "coverage":
                 meta["mask_background"] = "reference" if self.background is not None else "none"
-            self.report.masks[source] += 1
+            self.report.masks[mask_source] += 1
         labels = ImageLabels(
             image=f"images/{name}{suffix}",
             width=item.width,
@@ -309,7 +309,8 @@ def _open_image(source: Path | bytes, where: str, width: int, height: int) -> Im
         with Image.open(io.BytesIO(source) if isinstance(source, bytes) else source) as image:
             image.load()
     except FileNotFoundError:
-        raise AnnotationError(f"{where}: image {source} not found") from None
+        shown = "(inline bytes)" if isinstance(source, bytes) else str(source)
+        raise AnnotationError(f"{where}: image {shown} not found") from None
     except (OSError, ValueError, Image.DecompressionBombError) as exc:
         raise AnnotationError(f"{where}: image cannot be read ({exc})") from None
     if image.size != (width, height):
@@ -397,7 +398,9 @@ def _positive_int(raw: str) -> int:
     return value
 
 
-def _rotated_box_bounds(x0: float, y0: float, x1: float, y1: float, degrees: float):
+def _rotated_box_bounds(
+    x0: float, y0: float, x1: float, y1: float, degrees: float
+) -> tuple[float, float, float, float]:
     """Centre and axis-aligned size of a CVAT box rotated about its centre."""
     cx, cy, w, h = (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0
     c, s = abs(math.cos(math.radians(degrees))), abs(math.sin(math.radians(degrees)))
@@ -473,7 +476,8 @@ def _import_cvat_image(
             label = _attr(shape, "label", at)
             x0, y0, x1, y1 = (_attr(shape, k, at, float) for k in ("xtl", "ytl", "xbr", "ybr"))
             rotation = _attr(shape, "rotation", at, float) if "rotation" in shape.attrs else 0
-            item.crossing(label, *_rotated_box_bounds(x0, y0, x1, y1, rotation), at)
+            cx, cy, w, h = _rotated_box_bounds(x0, y0, x1, y1, rotation)
+            item.crossing(label, cx, cy, w, h, at)
         else:
             report.skipped[f"<{shape.tag}>"] += 1
     source = images_dir / name
@@ -518,7 +522,8 @@ def _labelme_shape(shape: Any, item: _ItemBuilder, where: str) -> None:
             item.garment(points, where)
         elif target in CROSSING_TYPES:  # a crossing outlined as a polygon: its bounds
             lo, hi = points.min(axis=0), points.max(axis=0)
-            item.crossing(label, *(lo + hi) / 2, *(hi - lo), where)
+            (cx, cy), (w, h) = (lo + hi) / 2, hi - lo
+            item.crossing(label, cx, cy, w, h, where)
         else:
             item.seam(label, points, where, closed=True)
     elif kind == "point":
@@ -527,7 +532,8 @@ def _labelme_shape(shape: Any, item: _ItemBuilder, where: str) -> None:
         if len(points) != 2:
             raise AnnotationError(f"{where}: a rectangle needs 2 corner points")
         lo, hi = points.min(axis=0), points.max(axis=0)
-        item.crossing(label, *(lo + hi) / 2, *(hi - lo), where)
+        (cx, cy), (w, h) = (lo + hi) / 2, hi - lo
+        item.crossing(label, cx, cy, w, h, where)
     elif kind == "circle":
         if len(points) != 2:
             raise AnnotationError(f"{where}: a circle needs its centre and a point on it")
