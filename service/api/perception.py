@@ -54,7 +54,12 @@ def pipeline_from_settings(settings: Settings) -> SeamPipeline:
             models[name] = loaded[key]
         except ModelLoadError as exc:
             raise ModelLoadError(f"settings.{name}_model: {exc}") from exc
-    return SeamPipeline(**models, crossings_per_type=settings.crossings_per_type)
+    return SeamPipeline(
+        models["sle"],
+        models["scd1"],
+        models["scd2"],
+        crossings_per_type=settings.crossings_per_type,
+    )
 
 
 async def read_upload(request: Request, field: str = "image") -> tuple[bytes, FormData]:
@@ -168,5 +173,9 @@ def detect_for_policy(request: Request, image, policy: str) -> tuple[dict, dict,
     """The candidates, the timing and the garment map (``sfem.garment``, or None) of an
     image, in the calling thread (``detect_now``)."""
     result = detect_now(request, image, crossings_only=policy == "sis-no-seams")
-    candidates = {"segments": result.segments, "crossings": result.crossings}
+    candidates = {
+        "segments": result.segments,
+        "crossings": result.crossings,
+        "fallback_crossings": result.fallback_crossings,
+    }
     return candidates, dict(result.timing_ms), result.garment

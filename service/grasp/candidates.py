@@ -21,6 +21,9 @@ class Offered:
 
     segments: tuple[SegmentCandidate, ...] = ()
     crossings: tuple[CrossingCandidate, ...] = ()
+    # a second tier, chosen among only when these hold no executable pair (the Ab-SI
+    # ablation's crossings down to SCD2's floor threshold: ``SeamResult.fallback_crossings``)
+    fallback: Offered | None = None
 
     def as_json(self) -> dict[str, list[dict[str, Any]]]:
         """The response's ``candidates``: the segments and crossings as ``SegmentIn`` and
@@ -95,4 +98,7 @@ def on_cloth(candidates: Offered, garment, placed_on=None, reach: float = float(
     return Offered(
         tuple(s for s in candidates.segments if kept(s.point)),
         tuple(c for c in candidates.crossings if kept(c.point)),
+        None
+        if candidates.fallback is None
+        else on_cloth(candidates.fallback, garment, placed_on, reach),
     )

@@ -11,7 +11,7 @@ segmentation cannot read raises ``CoverageInputError``.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -42,6 +42,8 @@ class Choice:
     matrix_version: int
     timing_ms: dict[str, float]
     moved_px: dict[str, float] | None = None
+    # the candidates it was chosen among (``Offered.fallback`` when the first tier had no pair)
+    among: Offered | None = None
 
 
 def candidates_on_cloth(
@@ -52,6 +54,8 @@ def candidates_on_cloth(
     map, only the candidates on the map at ``grasp_garment_threshold`` and within reach of
     the cloth the points are placed on are kept (``on_cloth``)."""
     candidates = offered(detected["segments"], detected["crossings"])
+    if detected.get("fallback_crossings"):
+        candidates = replace(candidates, fallback=offered((), detected["fallback_crossings"]))
     if garment is None:
         return candidates, None
     offered_on = garment.at(settings.grasp_garment_threshold)
@@ -98,6 +102,7 @@ def decide(
         matrix_version=version,
         timing_ms={"dmim": (time.perf_counter() - t0) * 1000.0},
         moved_px=moved_px,
+        among=candidates,
     )
 
 
@@ -116,16 +121,26 @@ def choose(
     candidates) the points are the candidates' own. With one, the points are placed on the
     graspable cloth of the garment maps (``grasp_fields``), tried in turn: the sure map's
     field first, the offered map's when the sure cloth holds no pair (a garment the head is
-    sure of in a patch); with no pair on any, the first field's ``NoCandidatePair``."""
+    sure of in a patch); with no pair on any, the same with the candidates' second tier
+    (``Offered.fallback``) when they have one, and then the first ``NoCandidatePair``."""
     attribution = settings.default_attribution
-    if pixels is None:
-        return decide(session, policy, candidates, seed, attribution, None, reach)
+    tiers = [candidates] if candidates.fallback is None else [candidates, candidates.fallback]
     refused: NoCandidatePair | None = None
-    for field in grasp_fields(settings, pixels, background, reach, maps or ()):
-        try:
-            return decide(session, policy, candidates, seed, attribution, field, reach)
-        except NoCandidatePair as exc:
-            refused = refused or exc
+    if pixels is None:
+        for tier in tiers:
+            try:
+                return decide(session, policy, tier, seed, attribution, None, reach)
+            except NoCandidatePair as exc:
+                refused = refused or exc
+        assert refused is not None
+        raise refused
+    fields = list(grasp_fields(settings, pixels, background, reach, maps or ()))
+    for tier in tiers:
+        for field in fields:
+            try:
+                return decide(session, policy, tier, seed, attribution, field, reach)
+            except NoCandidatePair as exc:
+                refused = refused or exc
     assert refused is not None  # grasp_fields yields at least one field
     raise refused
 

@@ -107,6 +107,14 @@ class DenseModelCard(_Card):
         description="The crossing threshold when this model's crossings are the only grasp "
         "candidates (SCD2 in the Ab-SI ablation, sis-no-seams); None: crossing_threshold",
     )
+    alone_floor_threshold: float | None = Field(
+        None,
+        gt=0,
+        lt=1,
+        description="When this model's crossings are the only grasp candidates: the "
+        "threshold of a second tier, offered only when those at alone_crossing_threshold "
+        "hold no executable pair; None: no second tier",
+    )
     data_command: str = ""
     train_command: str = ""
     seed: int = 0

@@ -253,8 +253,32 @@ class DenseDetector:
             decoding = replace(decoding, crossing_threshold=self.card.alone_crossing_threshold)
         return self.analyse(image_rgb, decoding).crossings
 
+    def detect_alone(self, image_rgb: np.ndarray) -> tuple[list[Detection], list[Detection]]:
+        """The crossing head's detections as the only grasp candidates, in two tiers from
+        one pass of the network: at the card's ``alone_crossing_threshold`` (``detect``
+        with ``alone``), and at its ``alone_floor_threshold`` (empty without one)."""
+        if not self.has_crossings:
+            raise ValueError(f"{self.folder} has no crossing head")
+        decoding = Decoding.of(self.card)
+        if self.card.alone_crossing_threshold is not None:
+            decoding = replace(decoding, crossing_threshold=self.card.alone_crossing_threshold)
+        maps = self.maps(image_rgb)
+        first = self.decoded(maps, decoding).crossings
+        floor = self.card.alone_floor_threshold
+        if floor is None:
+            return first, []
+        return first, self.decoded(maps, replace(decoding, crossing_threshold=floor)).crossings
+
     def analyse(self, image_rgb: np.ndarray, decoding: Decoding | None = None) -> DenseOutput:
-        seams, crossings, garment, box = self.maps(image_rgb)
+        return self.decoded(self.maps(image_rgb), decoding)
+
+    def decoded(
+        self,
+        maps: tuple[np.ndarray, np.ndarray, np.ndarray | None, Letterbox],
+        decoding: Decoding | None = None,
+    ) -> DenseOutput:
+        """The raw maps of one image (``maps``) decoded into the original image's pixels."""
+        seams, crossings, garment, box = maps
         decoded = decode_all(
             seams if self.has_seams else None,
             crossings if self.has_crossings else None,

@@ -58,6 +58,11 @@ class SeamDetector(Protocol):
         """Crossings in the image's pixels (an SCD's role); ``alone``: as the only candidates."""
         ...
 
+    def detect_alone(self, image_rgb: np.ndarray) -> tuple[list[Detection], list[Detection]]:
+        """Crossings as the only candidates, in two tiers: ``detect`` with ``alone``, and
+        those at the card's floor threshold (empty without one)."""
+        ...
+
 
 def detections_to_crossings(detections: list[Detection]) -> list[dict[str, Any]]:
     """Decoded crossings → crossing items of the API (type, x, y, w, h, confidence)."""
@@ -83,6 +88,9 @@ class SeamResult:
     seam_map: np.ndarray
     timing_ms: dict[str, float] = field(default_factory=dict)
     garment: GarmentMap | None = None  # when the SLE has a garment head
+    # crossings only (Ab-SI): SCD2's down to its card's alone_floor_threshold, at most
+    # ``fallback_per_type`` a type, offered when ``crossings`` hold no executable pair
+    fallback_crossings: list[dict[str, Any]] = field(default_factory=list)
 
 
 class SeamPipeline:
@@ -101,12 +109,14 @@ class SeamPipeline:
         scd1: SeamDetector | None = None,
         scd2: SeamDetector | None = None,
         crossings_per_type: int = 2,
+        fallback_per_type: int = 4,
     ):
         for name, det in (("sle", sle), ("scd1", scd1), ("scd2", scd2)):
             if det is not None and det.task not in self.ROLES[name]:
                 raise ModelLoadError(f"{name} model {det.folder} is a {det.task} model")
         self.models: dict[str, SeamDetector | None] = {"sle": sle, "scd1": scd1, "scd2": scd2}
         self.crossings_per_type = crossings_per_type
+        self.fallback_per_type = fallback_per_type
 
     @property
     def loaded(self) -> dict[str, str | None]:
@@ -142,7 +152,10 @@ class SeamPipeline:
 
         ``crossings_only`` is the paper's Ab-SI ablation (policy ``sis-no-seams``): the
         SLE still draws the seam-map SCD2 looks at, but only SCD2's crossings are returned
-        and no segments; SCD2 then decodes at its card's ``alone_crossing_threshold``.
+        and no segments; SCD2 then decodes at its card's ``alone_crossing_threshold``, and
+        its crossings down to the card's ``alone_floor_threshold`` (at most
+        ``fallback_per_type`` a type) are the result's ``fallback_crossings``: the
+        candidates offered when those hold no executable pair.
         """
         self.require(*(("sle", "scd2") if crossings_only else ("sle", "scd1", "scd2")))
         check_image(image_rgb)
@@ -167,11 +180,19 @@ class SeamPipeline:
             else:
                 scd1_found = timed("scd1", self.model("scd1").detect, image_rgb)
             groups.append(detections_to_crossings(scd1_found))
-        scd2 = timed("scd2", self.model("scd2").detect, seam_map, crossings_only)
+        fallback: list[Detection] = []
+        if crossings_only:
+            scd2, fallback = timed("scd2", self.model("scd2").detect_alone, seam_map)
+        else:
+            scd2 = timed("scd2", self.model("scd2").detect, seam_map)
         if analysed.gate is not None:  # an SLE with a garment head: its gate for SCD2 too
             scd2 = [d for d in scd2 if analysed.on_garment(d.cx, d.cy)]
+            fallback = [d for d in fallback if analysed.on_garment(d.cx, d.cy)]
         groups.append(detections_to_crossings(scd2))
         crossings = merge_crossings(*groups, per_type=self.crossings_per_type)
+        fallback_crossings = merge_crossings(
+            detections_to_crossings(fallback), per_type=self.fallback_per_type
+        )
         segments = (
             []
             if crossings_only
@@ -189,4 +210,6 @@ class SeamPipeline:
             ]
         )
         timing["total"] = sum(timing.values())
-        return SeamResult(segments, crossings, seam_map, timing, analysed.garment)
+        return SeamResult(
+            segments, crossings, seam_map, timing, analysed.garment, fallback_crossings
+        )

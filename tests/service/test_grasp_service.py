@@ -125,3 +125,61 @@ def test_a_mask_baseline_on_a_blank_image_has_no_candidate_pair(client):
     assert (
         r.json()["type"].endswith("/no-candidate-pair") and r.json()["title"] == "No candidate pair"
     )
+
+
+class TieredDetector:
+    """Stands in for the SFEM pipeline in the Ab-SI ablation: one crossing at SCD2's alone
+    threshold (no pair), and a second tier of two far apart on the shirt."""
+
+    def __init__(self, fallback: list[dict]):
+        self.fallback = fallback
+        self.crossings_only: list[bool] = []
+
+    def detect(self, image: np.ndarray, crossings_only: bool = False):
+        from service.sfem.pipeline import SeamResult
+
+        self.crossings_only.append(crossings_only)
+        one = [{"type": "shoulder", "x": 300.0, "y": 200.0, "w": 8.0, "h": 8.0, "confidence": 0.6}]
+        return SeamResult([], one, image, {"toy": 0.0}, None, self.fallback)
+
+
+def shirt_png() -> bytes:
+    image = np.full((480, 640, 3), (90, 110, 130), np.uint8)
+    image[120:400, 160:480] = (200, 40, 40)
+    buf = io.BytesIO()
+    Image.fromarray(image).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def post_image(client, policy: str):
+    files = {"image": ("shirt.png", shirt_png(), "image/png")}
+    return client.post("/v1/grasp", data={"policy": policy}, files=files)
+
+
+def test_ab_si_chooses_among_the_second_tier_when_the_first_holds_no_pair(client):
+    fallback = [
+        {"type": "shoulder", "x": 200.0, "y": 160.0, "w": 8.0, "h": 8.0, "confidence": 0.1},
+        {"type": "bottom_hem", "x": 440.0, "y": 370.0, "w": 8.0, "h": 8.0, "confidence": 0.08},
+    ]
+    client.app.state.pipeline = TieredDetector(fallback)
+    r = post_image(client, "sis-no-seams")
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["csst"] == ["shoulder", "bottom_hem"]
+    # the echo is the tier the pair was chosen among, its points placed on the shirt
+    assert body["candidates"]["crossings"] == fallback
+    assert 160 <= body["left"]["x"] < 480 and 120 <= body["left"]["y"] < 400
+    assert client.app.state.pipeline.crossings_only == [True]
+
+
+def test_without_a_second_tier_no_pair_is_still_a_422(client):
+    client.app.state.pipeline = TieredDetector([])
+    r = post_image(client, "sis-no-seams")
+    assert r.status_code == 422, r.text
+    assert r.json()["type"].endswith("/no-candidate-pair")
+    # a second tier of one crossing holds no pair either: the first tier's refusal
+    one = [{"type": "neck_point", "x": 320.0, "y": 130.0, "w": 8.0, "h": 8.0, "confidence": 0.1}]
+    client.app.state.pipeline = TieredDetector(one)
+    r = post_image(client, "sis-no-seams")
+    assert r.status_code == 422, r.text
+    assert "1 candidate(s)" in r.json()["detail"]

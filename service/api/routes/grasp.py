@@ -90,9 +90,10 @@ def answer(
     baseline), the timing of each stage and of the whole request."""
     fields = dict(vars(choice))  # the response's fields a choice fills
     stages = fields.pop("timing_ms")
+    among = fields.pop("among") or candidates
     return GraspResponse(
         **fields,
-        candidates={} if candidates is None else candidates.as_json(),
+        candidates={} if among is None else among.as_json(),
         timing_ms={**timing, **stages, "total": (time.perf_counter() - start) * 1000.0},
         exif_orientation=orientation,
     )
