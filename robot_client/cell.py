@@ -12,7 +12,13 @@ would leave a workspace (a garment grasped near the workspace's edge, or stretch
 the fling direction), the stretched garment is first carried by the smallest horizontal
 shift that keeps the whole fling ``FlingParams.workspace_margin_m`` inside both workspaces
 (centred in the room there is when that is less), so the plan that reaches ``check_plan``
-fits rather than being refused; only a fling deeper or wider than the workspaces is. A
+fits rather than being refused; only a fling deeper or wider than the workspaces is.
+Grasp&Fling at image points approaches each point along the camera's ray through its pixel
+when the calibration holds the camera's pose (``plan_ray_approach``): the descent along the
+ray stops when a wrist sensor, zeroed before the approach, feels contact, so the fingers close
+on the cloth the camera saw at whatever height it lies (on a fold, the homography's table
+point lies beside it); with a calibration without a pose (version 1: the homography alone),
+and for table points given as such, the grippers descend vertically onto the table point. A
 primitive never raises: it answers a ``StepOutcome`` whose ``outcome`` is one of the step
 outcomes of the service's API (``ok``, ``grasp_failure``, ``motion_failure``,
 ``release_failure``), so that the episode loop can record it.
@@ -29,7 +35,7 @@ from typing import Literal, Protocol, TypedDict
 import numpy as np
 
 from robot_client.calibration import Calibration
-from robot_client.devices import Arm, Camera, Device, ForceTorqueSensor, Gripper, Guard
+from robot_client.devices import Arm, Camera, Device, ForceTorqueSensor, Gripper, Guard, Wrench
 from robot_client.executor import halt_quietly
 from robot_client.motion import (
     ApproachParams,
@@ -39,6 +45,7 @@ from robot_client.motion import (
     plan_lift,
     plan_move,
     plan_randomize,
+    plan_ray_approach,
     stretch_step,
 )
 from robot_client.params import PrimitiveParams
@@ -104,6 +111,14 @@ def _table_point(point) -> np.ndarray:
     if p.shape != (3,) or not np.all(np.isfinite(p)):
         raise ValueError(f"a table point is a finite (x, y) or (x, y, z), got {point!r}")
     return p
+
+
+class _Contact(Exception):
+    """A guarded descent stopped: these arms' wrist sensors felt contact."""
+
+    def __init__(self, sides: list[str]) -> None:
+        super().__init__(f"contact: {', '.join(sides)}")
+        self.sides = sides
 
 
 class _PhaseFailure(Exception):
@@ -229,20 +244,22 @@ class Cell:
         check_force(self.left_ft.name, self.left_ft.read(), self.limits)
         check_force(self.right_ft.name, self.right_ft.read(), self.limits)
 
-    def move(self, traj: DualArmTrajectory) -> None:
+    def move(self, traj: DualArmTrajectory, guard: Guard | None = None) -> None:
         """Check ``traj`` whole, then run it with the wrist forces checked before every cycle.
 
         Raises ``UnsafePlan`` (``ForceAbort`` for the force) before the arms receive the
         refused part: a plan before any of it, a force before the next cycle; the arms are
-        halted when a force abort or a device error stops a move.
+        halted when a force abort or a device error stops a move. ``guard`` replaces
+        ``check_forces`` as the check before every cycle (it must check the forces too).
         """
         check_plan(traj, self.limits)
         left, right = self._positions()
         check_start(self.left_arm.name, left, traj.left[0], self.limits)
         check_start(self.right_arm.name, right, traj.right[0], self.limits)
+        guard = guard or self.check_forces
         try:
-            self.check_forces()
-            self.executor.execute(traj, self.check_forces)
+            guard()
+            self.executor.execute(traj, guard)
         except BaseException:
             self.halt()
             raise
@@ -258,17 +275,34 @@ class Cell:
         b = self.calibration.pixel_to_table(float(right_px[0]), float(right_px[1]))
         return (a, b) if a[0] <= b[0] else (b, a)
 
+    def camera_centre(self) -> np.ndarray | None:
+        """The camera's optical centre in the table frame, None when the calibration has no
+        pose (a version-1 calibration: the grippers then descend vertically)."""
+        pose = self.calibration.camera_pose
+        return None if pose is None else np.asarray(pose.position_m, dtype=float)
+
     def grasp_and_fling(self, left_px, right_px) -> StepOutcome:
-        """Grasp&Fling (paper, Sec. V-A-1) at two image points; never raises."""
+        """Grasp&Fling (paper, Sec. V-A-1) at two image points; never raises.
+
+        Each gripper comes down along the camera's ray through its pixel until it touches
+        (``plan_ray_approach``) when the calibration holds the camera's pose, vertically onto
+        the pixel's table point otherwise (a version-1 calibration). The outcome records the
+        table points of the pixels either way.
+        """
         try:
             left_t, right_t = self.table_points(left_px, right_px)
         except Exception as exc:
             return StepOutcome("motion_failure", f"cannot map the grasp pixels to the table: {exc}")
-        return self.grasp_and_fling_at(left_t, right_t)
+        return self._grasp_and_fling(left_t, right_t, self.camera_centre())
 
     def grasp_and_fling_at(self, left_table, right_table) -> StepOutcome:
         """Grasp&Fling at two table points ((x, y), or (x, y, z) on the table surface),
-        the one with the smaller x for the left arm; never raises."""
+        the one with the smaller x for the left arm, each approached vertically; never raises."""
+        return self._grasp_and_fling(left_table, right_table, None)
+
+    def _grasp_and_fling(self, left_table, right_table, camera: np.ndarray | None) -> StepOutcome:
+        """Grasp&Fling at two table points, along the rays from ``camera`` to them, or
+        vertically when it is None."""
         try:
             left_t, right_t = (_table_point(p) for p in (left_table, right_table))
         except ValueError as exc:
@@ -277,7 +311,12 @@ class Cell:
             left_t, right_t = right_t, left_t
         points: _TablePoints = {"left_table": _xyz(left_t), "right_table": _xyz(right_t)}
         try:
-            self._phase("motion_failure", "approach", self._approach, left_t, right_t)
+            if camera is None:
+                self._phase("motion_failure", "approach", self._approach, left_t, right_t)
+            else:
+                self._phase(
+                    "motion_failure", "approach", self._approach_along_rays, camera, left_t, right_t
+                )
             self._phase("grasp_failure", "grasp", self._grasp_both)
             fling = self.params.fling
             self._phase("motion_failure", "lift", self._lift, fling.lift_height_m)
@@ -385,6 +424,68 @@ class Cell:
         self.left_gripper.release()
         self.right_gripper.release()
         self.move(plan_approach(*self._positions(), left_t, right_t, self.approach, self.dt))
+
+    def _approach_along_rays(
+        self, camera: np.ndarray, left_t: np.ndarray, right_t: np.ndarray
+    ) -> None:
+        """Zero the wrist sensors, travel onto the camera's rays over both points, and
+        descend along the rays until each gripper touches (``_descend_to_contact``).
+
+        The sensors are zeroed before the travel, with the grippers still and open where
+        they start (above the cloth): a hover point inside a heap of cloth then reads
+        contact at once, where zeroing at it would hide the contact.
+        """
+        self.left_gripper.release()
+        self.right_gripper.release()
+        travel, descent = plan_ray_approach(
+            *self._positions(), camera, left_t, right_t, self.approach, self.dt
+        )
+        check_plan(descent, self.limits)  # refused before the arms travel
+        self.left_ft.bias()
+        self.right_ft.bias()
+        self.move(travel)
+        self._descend_to_contact(*descent.end)
+
+    def _descend_to_contact(self, left_end: np.ndarray, right_end: np.ndarray) -> None:
+        """Move both grippers in straight lines to their ends, each stopping where its wrist
+        force reaches ``ApproachParams.contact_force_n``.
+
+        A guarded move: the force is read before every cycle; when one arm touches, both
+        stop, and the other goes on alone from where it stopped. An arm that reaches its end
+        untouched stays there. The abort threshold is checked on the same readings.
+        """
+        ends = {"left": np.asarray(left_end, float), "right": np.asarray(right_end, float)}
+        sensors = {"left": self.left_ft, "right": self.right_ft}
+        threshold = self.approach.contact_force_n
+        while ends:
+            pending = set(ends)
+
+            def guard(pending: set[str] = pending) -> None:
+                readings: dict[str, Wrench] = {s: ft.read() for s, ft in sensors.items()}
+                for side, ft in sensors.items():
+                    check_force(ft.name, readings[side], self.limits)
+                touching = [
+                    s for s in sensors if s in pending and readings[s].force_norm >= threshold
+                ]
+                if touching:
+                    raise _Contact(touching)
+
+            left, right = self._positions()
+            traj = plan_move(
+                left,
+                right,
+                ends.get("left", left),
+                ends.get("right", right),
+                self.approach.descend_speed_m_s,
+                self.dt,
+            )
+            try:
+                self.move(traj, guard)
+            except _Contact as contact:
+                for side in contact.sides:
+                    del ends[side]
+                continue
+            return
 
     def _grasp_both(self) -> None:
         held_left = self.left_gripper.grip()

@@ -39,6 +39,12 @@ class ApproachParams(BaseModel):
     grasp_depth_m: float = Field(
         0.0, ge=0, description="How far below the table-surface point the fingers close"
     )
+    contact_force_n: float = Field(
+        2.0,
+        gt=0,
+        description="A descent along the camera's ray stops once a wrist force, zeroed before the "
+        "approach, reaches this (the fingertips on the cloth or the table)",
+    )
 
 
 @dataclass(frozen=True)
@@ -236,6 +242,52 @@ def plan_approach(
     travel = plan_move(ls, rs, lt + up, rt + up, params.travel_speed_m_s, dt)
     descend = plan_move(lt + up, rt + up, lt - depth, rt - depth, params.descend_speed_m_s, dt)
     return travel.concat(descend)
+
+
+def point_on_ray(camera, through, z: float) -> np.ndarray:
+    """The point at height ``z`` on the line from the camera's centre through ``through``."""
+    c, p = _as_point(camera, "camera"), _as_point(through, "through")
+    if c[2] - p[2] < 1e-6:
+        raise ValueError(
+            f"the camera at height {c[2]:.3f} m must be above the point it sees, at {p[2]:.3f} m"
+        )
+    return p + (c - p) * (float(z) - p[2]) / (c[2] - p[2])
+
+
+def plan_ray_approach(
+    left_start,
+    right_start,
+    camera,
+    left_target,
+    right_target,
+    params: ApproachParams,
+    dt: float,
+) -> tuple[DualArmTrajectory, DualArmTrajectory]:
+    """The approach along the camera's rays: the travel to the hover points, and the descent.
+
+    A grasp point seen at a pixel lies somewhere on the camera's ray through that pixel;
+    its table-surface point ``left_target``/``right_target`` (the homography's) is where that
+    ray meets the table. Each gripper travels to the ray's point ``clearance_m`` above the
+    table point, then descends along the ray to its point ``grasp_depth_m`` below it; the
+    cell runs the descent as a guarded move that stops on contact, so that the fingers meet
+    the cloth the camera saw at whatever height it lies (``plan_approach`` descends
+    vertically onto the table point instead).
+    """
+    ls, rs = _as_point(left_start, "left_start"), _as_point(right_start, "right_start")
+    cam = _as_point(camera, "camera")
+    hovers, ends = [], []
+    for name, target in (("left_target", left_target), ("right_target", right_target)):
+        t = _as_point(target, name)
+        if cam[2] - t[2] <= params.clearance_m:
+            raise ValueError(
+                f"the camera at height {cam[2]:.3f} m is not above the hover point "
+                f"{params.clearance_m:.3f} m over {name}"
+            )
+        hovers.append(point_on_ray(cam, t, t[2] + params.clearance_m))
+        ends.append(point_on_ray(cam, t, t[2] - params.grasp_depth_m))
+    travel = plan_move(ls, rs, hovers[0], hovers[1], params.travel_speed_m_s, dt)
+    descent = plan_move(hovers[0], hovers[1], ends[0], ends[1], params.descend_speed_m_s, dt)
+    return travel, descent
 
 
 def plan_fling(
