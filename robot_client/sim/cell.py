@@ -7,7 +7,7 @@ and exposes the two arms, two grippers, two wrist F/T sensors and the overhead c
 current view (for the episode loop's fallback when no detector is loaded) and a render of
 the flattened garment (its goal pose). Arm moves step the physics as the real arms would
 move the fabric; a gripper closes on the fabric under it; the F/T sensors read the
-constraint force at the grasped vertex.
+constraint force at the grasped vertex, and an empty gripper's contact with what is under it.
 
 The primitives are the real cell's: ``SimCell.cell`` composes a ``Cell`` on these devices,
 and ``SimCell.fling`` and ``SimCell.crumple`` run its Grasp&Fling and its Randomize on the
@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from robot_client.calibration import Calibration, fit_homography
+from robot_client.calibration import Calibration, CameraPose, fit_homography
 from robot_client.devices import Wrench
 from robot_client.motion import DualArmTrajectory
 from robot_client.params import FlingParams, RandomizeParams
@@ -175,7 +175,8 @@ class SimGripper:
 
 
 class SimForceTorqueSensor:
-    """A wrist F/T sensor reading the force of the garment on its gripper (no torque)."""
+    """A wrist F/T sensor reading the force of the garment on its gripper, or of the fabric
+    or table an empty gripper presses on (``SimWorld.contact_force``); no torque."""
 
     def __init__(self, world: SimWorld, side: Side) -> None:
         self.world = world
@@ -194,13 +195,16 @@ class SimForceTorqueSensor:
     def close(self) -> None:
         self._running = False
 
+    def _force(self) -> np.ndarray:
+        return self.world.grasp_force(self.side) + self.world.contact_force(self.side)
+
     def bias(self) -> None:
-        self._bias = self.world.grasp_force(self.side)
+        self._bias = self._force()
 
     def read(self) -> Wrench:
         if not self._running:
             raise RuntimeError(f"{self.name} is not streaming: call connect() first")
-        f = self.world.grasp_force(self.side) - self._bias
+        f = self._force() - self._bias
         return Wrench(float(f[0]), float(f[1]), float(f[2]), 0.0, 0.0, 0.0, time.time())
 
 
@@ -277,7 +281,8 @@ class SimCell:
         self.camera = SimCamera(self.world, c)
 
     def calibration(self) -> Calibration:
-        """The pixel → table homography of the camera, fitted on a grid of table points."""
+        """The pixel → table homography of the camera, fitted on a grid of table points, and
+        the camera's pose (so that the cell approaches grasp points along its rays)."""
         size = self.world.config.table_size_m
         xs = np.linspace(0.15 * size[0], 0.85 * size[0], 5)
         ys = np.linspace(0.15 * size[1], 0.85 * size[1], 5)
@@ -285,7 +290,21 @@ class SimCell:
         pixels, _ = self.camera.camera.project(
             np.column_stack([table, np.zeros(len(table))]), self.camera.imgsz
         )
-        return fit_homography(pixels, table)
+        calibration = fit_homography(pixels, table)
+        return calibration.model_copy(update={"camera_pose": self.camera_pose()})
+
+    def camera_pose(self) -> CameraPose:
+        """The simulated camera's pose, exact (as ``fit_table_plane`` would measure it)."""
+        camera = self.camera.camera
+        rotation = camera.rotation()
+        eye = np.asarray(camera.eye, dtype=float)
+        t = -rotation @ eye
+        return CameraPose(
+            rotation=rotation.tolist(),
+            translation_m=(float(t[0]), float(t[1]), float(t[2])),
+            position_m=(float(eye[0]), float(eye[1]), float(eye[2])),
+            rms_reprojection_px=0.0,
+        )
 
     def ground_truth(self) -> dict:
         """The seams and crossings visible in the latest capture, in the grasp API's shapes."""

@@ -5,7 +5,8 @@ under a table point (or one given vertex) and carry it kinematically. It execute
 trajectories of ``robot_client.motion`` by stepping the physics at the engine's substep
 along them (it implements the ``DualArmExecutor`` protocol of ``robot_client.cell``),
 holds, lets the garment settle, and simulates the wrist F/T sensors from the constraint
-force at the grasped vertices. The primitives themselves (Grasp&Fling and Randomize,
+force at the grasped vertices, and an empty gripper's contact with the fabric or the table
+under it (``contact_force``). The primitives themselves (Grasp&Fling and Randomize,
 paper Sec. V-A) are those of the real cell, ``robot_client.cell.Cell``, run on the
 simulated devices of ``robot_client.sim.cell`` over this world. The world also measures
 the true coverage of the current state, the area of the union of the triangles projected
@@ -42,6 +43,12 @@ class SimWorldConfig(BaseModel):
     grasp_radius_m: float = Field(0.03, gt=0, description="Reach of a grasp around its point")
     grasp_height_tolerance_m: float = Field(
         0.02, ge=0, description="A closing gripper this far above the fabric holds nothing"
+    )
+    contact_force_n: float = Field(
+        5.0,
+        gt=0,
+        description="What an empty gripper's wrist sensor reads once its tool point is as "
+        "low as the fabric under it, or the table (``SimWorld.contact_force``)",
     )
     home_height_m: float = Field(0.30, gt=0, description="Where the grippers wait")
     home_spread_m: float = Field(0.70, gt=0, description="Distance between the waiting grippers")
@@ -379,6 +386,42 @@ class SimWorld:
         gripper.vertex = None
         gripper.offset = None
         gripper.under, gripper.under_offsets = (), ()
+
+    def surface_height(self, xy) -> float:
+        """Height of what a point coming down at table point ``xy`` touches first: the
+        highest of the garment's triangles over ``xy`` there, or the table surface (z = 0)."""
+        point = np.asarray(xy, dtype=float)
+        if point.shape != (2,) or not np.all(np.isfinite(point)):
+            raise ValueError(f"a table point must be a finite (x, y) in metres, got {xy!r}")
+        tri = self.engine.positions[self.mesh.faces]  # (F, 3, 3)
+        a = tri[:, 0]
+        e1, e2 = tri[:, 1] - a, tri[:, 2] - a
+        d = point - a[:, :2]
+        det = e1[:, 0] * e2[:, 1] - e2[:, 0] * e1[:, 1]
+        flat = np.abs(det) < 1e-12  # seen edge-on from above: no area over any point
+        det = np.where(flat, 1.0, det)
+        u = (d[:, 0] * e2[:, 1] - e2[:, 0] * d[:, 1]) / det
+        v = (e1[:, 0] * d[:, 1] - d[:, 0] * e1[:, 1]) / det
+        over = ~flat & (u >= 0) & (v >= 0) & (u + v <= 1)
+        if not over.any():
+            return 0.0
+        z = a[over, 2] + u[over] * e1[over, 2] + v[over] * e2[over, 2]
+        return max(0.0, float(z.max()))
+
+    def contact_force(self, side: Side) -> np.ndarray:
+        """Force (3,) in newtons on an empty gripper whose fingertips press on what is under it.
+
+        Upwards, ``contact_force_n``, while the gripper holds nothing and its tool point is
+        no higher than ``surface_height`` under it (the fabric does not stop the gripper: it
+        reads the force as long as it stays that low); zero otherwise.
+        """
+        gripper = self._gripper(side)
+        z = gripper.position[2]
+        if gripper.vertex is not None or (z > 0.0 and z > float(self.engine.positions[:, 2].max())):
+            return np.zeros(3)
+        if z > self.surface_height(gripper.position[:2]):
+            return np.zeros(3)
+        return np.array([0.0, 0.0, self.config.contact_force_n])
 
     def holding(self, side: Side) -> bool:
         return self._gripper(side).vertex is not None
