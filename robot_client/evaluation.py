@@ -310,13 +310,23 @@ def fetch_matrices(client, configs: Iterable[Configuration]) -> dict:
 
 
 def prepare(cell_path: Path, client, plan: dict, out: Path) -> str:
-    """Post the cell's background and register its garment once; the garment's id."""
-    if plan.get("garment_id"):
-        return plan["garment_id"]
+    """Post the cell's background and reach and register its garment once; the garment's
+    id. A run that resumes against a service that does not know the plan's garment (a new
+    store: the earlier trials imported with ``sis db import-trials``) posts the background
+    and the reach again and registers the garment anew, and the plan keeps the new id."""
+    known = plan.get("garment_id")
+    if known and known in client.garment_ids():
+        return known
     from robot_client.config import build_cell, load_cell_config
     from robot_client.episode import EpisodeRunner
     from robot_client.outbox import Outbox
 
+    if known:
+        log.warning(
+            "the service does not know the plan's garment %s (a new store?): posting the "
+            "cell's background and reach and registering its garment again",
+            known,
+        )
     config = load_cell_config(cell_path)
     cell = build_cell(config)
     with Outbox(out / "outbox" / "prepare.sqlite3") as outbox:

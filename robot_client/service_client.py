@@ -358,6 +358,10 @@ class ServiceClient:
         data = {"name": name, "category": category, **({"cell": cell} if cell else {})}
         return _answer(Created, self._request("POST", "/v1/garments", data=data, files=files)).id
 
+    def garment_ids(self) -> set[str]:
+        """The ids of the garments the service has registered (``GET /v1/garments``)."""
+        return {str(g["id"]) for g in self._request("GET", "/v1/garments").json()}
+
     def set_background(self, cell: str, image: np.ndarray | bytes) -> dict:
         """``POST /v1/cells/{cell}/background`` with the cell's empty table (same camera and
         resolution as its captures); replaces an earlier one. Returns the stored record."""
