@@ -60,7 +60,20 @@ def capitalised(text: str) -> bool:
 
 
 def test_every_command_is_a_parser_of_the_one_style():
-    assert len(ALL) > 40
+    found = {" ".join(path) for path, _ in ALL}
+    # the walk reaches every program and the nested commands
+    assert {
+        "sis",
+        "sis serve",
+        "sis db upgrade",
+        "sis train-sfem",
+        "sis evaluate-sfem",
+        "sis-robot",
+        "sis-robot eval",
+        "sis-robot demonstrate",
+        "sis-sim dataset",
+    } <= found
+    assert "sis train" not in found and "sis evaluate-detector" not in found  # retired
     for path, parser in ALL:
         assert isinstance(parser, Parser) and parser.formatter_class is HelpFormatter, path
 
