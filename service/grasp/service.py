@@ -11,6 +11,7 @@ segmentation cannot read raises ``CoverageInputError``.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -126,22 +127,21 @@ def choose(
     attribution = settings.default_attribution
     tiers = [candidates] if candidates.fallback is None else [candidates, candidates.fallback]
     refused: NoCandidatePair | None = None
-    if pixels is None:
-        for tier in tiers:
-            try:
-                return decide(session, policy, tier, seed, attribution, None, reach)
-            except NoCandidatePair as exc:
-                refused = refused or exc
-        assert refused is not None
-        raise refused
-    fields = list(grasp_fields(settings, pixels, background, reach, maps or ()))
+    # no image: one field, None (the candidates' own points); the fields are built as the
+    # first tier asks for them, and a second tier goes through those built
+    fields: Iterator[GraspField | None] = iter([None])
+    if pixels is not None:
+        fields = grasp_fields(settings, pixels, background, reach, maps or ())
+    built: list[GraspField | None] = []
     for tier in tiers:
-        for field in fields:
+        for field in fields if tier is candidates else built:
+            if tier is candidates:
+                built.append(field)
             try:
                 return decide(session, policy, tier, seed, attribution, field, reach)
             except NoCandidatePair as exc:
                 refused = refused or exc
-    assert refused is not None  # grasp_fields yields at least one field
+    assert refused is not None  # there is at least one field
     raise refused
 
 
