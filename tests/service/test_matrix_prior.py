@@ -36,7 +36,7 @@ def test_a_fresh_store_starts_with_the_prior_and_a_restart_adds_nothing(make_cli
     fresh = make_client(models_dir=tmp_path / "models", matrix_prior="decision_matrix")
     u_init = fresh.get("/v1/decision-matrix", params={"sources": "human"}).json()["entries"]
     assert u_init == shipped and len(u_init) == 2
-    trials = fresh.get("/v1/trials", params={"source": "human"}).json()
+    trials = fresh.get("/v1/trials", params={"source": "human", "limit": 500}).json()
     assert len(trials) == 2 and {t["cell"] for t in trials} == {"sim"}
     again = make_client(models_dir=tmp_path / "models", matrix_prior="decision_matrix")
     assert len(again.get("/v1/trials", params={"source": "human"}).json()) == 2
@@ -81,7 +81,7 @@ def test_the_shipped_prior_matches_its_card_and_is_what_a_fresh_store_starts_wit
     digest = hashlib.sha256((folder / "trials.json").read_bytes()).hexdigest()
     assert card["files_sha256"] == {"trials.json": digest}
     fresh = make_client(models_dir=models, matrix_prior="decision_matrix")
-    trials = fresh.get("/v1/trials", params={"source": "human"}).json()
+    trials = fresh.get("/v1/trials", params={"source": "human", "limit": 500}).json()
     assert (
         len(trials) == card["demonstrations_run"] == sum(r["demonstrations"] for r in card["cssts"])
     )
