@@ -26,6 +26,5 @@ if [ "${SIS_SKIP_LINT:-0}" != "1" ]; then
   bash tests/lint.sh
 fi
 
-# The tests spread over two processes (pytest-xdist; `-n 0` runs them in this one) and the
-# slowest 25 are listed.
-exec .venv/bin/python -m pytest -n 2 --durations=25 "$@"
+# The slowest 25 tests are listed.
+exec .venv/bin/python -m pytest --durations=25 "$@"
